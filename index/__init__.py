@@ -1,0 +1,1 @@
+"""placerec.index: the map store (frame records) and the FAISS index derived from it."""

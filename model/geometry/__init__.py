@@ -1,0 +1,1 @@
+"""Numpy-only RGB-D geometry shared by training and serving (never imports torch)."""

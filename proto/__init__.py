@@ -1,0 +1,1 @@
+"""placerec.proto: gRPC protocol definitions and their generated stubs."""

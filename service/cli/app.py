@@ -1,0 +1,38 @@
+"""The ``placerec`` console script: a typer app that composes the sub-commands.
+
+Sub-commands import their heavy dependencies inside the command body, so ``placerec --help`` is fast
+and the serving commands never pull in torch.
+"""
+
+from __future__ import annotations
+
+import typer
+
+from service.cli import preprocess_cmd, sources_cmd
+
+app = typer.Typer(
+    name="placerec",
+    help="RGB-D indoor place recognition and relocalization (CSCPR).",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+app.command("preprocess")(preprocess_cmd.preprocess)
+app.command("sources")(sources_cmd.sources)
+
+
+@app.command("version")
+def version() -> None:
+    """Print the installed placerec version."""
+    from importlib.metadata import version as package_version
+
+    typer.echo(package_version("placerec"))
+
+
+def main() -> None:
+    """Entry point of the console script."""
+    app()
+
+
+if __name__ == "__main__":
+    main()
