@@ -5,17 +5,20 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
 import typer
 
 
 def preprocess(
-    path: Path = typer.Argument(None, help="A sequence folder of the chosen --source; omit with --demo."),
-    source: str = typer.Option("tum", help="Reader for PATH (see `placerec sources`)."),
-    demo: bool = typer.Option(False, "--demo", help="Use a rendered demo frame instead of a dataset."),
-    limit: int = typer.Option(5, min=1, help="Frames to process from PATH."),
-    as_json: bool = typer.Option(False, "--json", help="Print one JSON object per frame."),
+    path: Annotated[
+        Path | None, typer.Argument(help="A sequence folder of the chosen --source; omit with --demo.")
+    ] = None,
+    source: Annotated[str, typer.Option(help="Reader for PATH (see `placerec sources`).")] = "tum",
+    demo: Annotated[bool, typer.Option("--demo", help="Use a rendered demo frame instead of a dataset.")] = False,
+    limit: Annotated[int, typer.Option(min=1, help="Frames to process from PATH.")] = 5,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object per frame.")] = False,
 ) -> None:
     """Run the shared preprocessing (depth -> 3000 points + normals + FPS pyramid + kNN) on frames."""
     from model.geometry.errors import GeometryError

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Annotated
 
 import typer
 
 
 def sources(
-    path: Path = typer.Argument(None, help="Optional folder to open with --source and count."),
-    source: str = typer.Option(None, help="Reader to open PATH with."),
+    path: Annotated[Path | None, typer.Argument(help="Optional folder to open with --source and count.")] = None,
+    source: Annotated[str | None, typer.Option(help="Reader to open PATH with.")] = None,
 ) -> None:
     """List the registered readers; with PATH and --source, print how many frames the folder yields."""
     from model.data.errors import DatasetFormatError
@@ -24,6 +25,6 @@ def sources(
     try:
         reader = open_source(source, path)
         typer.echo(f"{source} {path}: {len(reader)} frames")
-    except DatasetFormatError as error:
+    except (DatasetFormatError, KeyError, TypeError) as error:
         typer.echo(f"error: {error}", err=True)
         raise typer.Exit(code=2) from error

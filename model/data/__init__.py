@@ -1,0 +1,1 @@
+"""Dataset readers (``sources``) and the overlap-based dataset generator."""
