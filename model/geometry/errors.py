@@ -15,3 +15,7 @@ class InvalidPoseError(GeometryError):
 
 class InvalidIntrinsicsError(GeometryError):
     """Camera intrinsics that are non-finite, non-positive or inconsistent with the image size."""
+
+
+class InvalidPointsError(GeometryError):
+    """Points or colours of the wrong shape or type, or with NaN/inf values."""

@@ -1,0 +1,157 @@
+"""Per-stage latency of frame preprocessing on one core: `python bench/bench_preprocess.py [--repeats N]`.
+
+Loads the first frame of TUM fr1/xyz from the shared data (PLACEREC_SHARED_DATA or ../shared/data)
+when it is there, else renders a synthetic 640x480 room corner with a box, and prints the median
+milliseconds of each stage and of the whole preprocess_frame call.
+"""
+
+from __future__ import annotations
+
+import os
+
+# One core, as the latency target says; must be set before numpy loads its BLAS.
+for _var in (
+    "OMP_NUM_THREADS",
+    "OPENBLAS_NUM_THREADS",
+    "MKL_NUM_THREADS",
+    "BLIS_NUM_THREADS",
+    "NUMEXPR_NUM_THREADS",
+    "VECLIB_MAXIMUM_THREADS",
+):
+    os.environ[_var] = "1"
+
+import statistics  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from model.geometry.frame import Intrinsics, RGBDFrame  # noqa: E402
+from model.geometry.normals import estimate_normals  # noqa: E402
+from model.geometry.preprocess import (  # noqa: E402
+    PreprocessConfig,
+    choose_voxel_size,
+    pixel_stride,
+    preprocess_frame,
+)
+from model.geometry.pyramid import build_pyramid  # noqa: E402
+from model.geometry.rgbd import depth_to_points  # noqa: E402
+from model.geometry.voxel import fixed_count_indices, voxel_downsample  # noqa: E402
+
+TUM_FR1 = Intrinsics(fx=517.3, fy=516.5, cx=318.6, cy=255.3)
+
+
+def load_frame() -> tuple[RGBDFrame, str]:
+    """The first TUM fr1/xyz frame, or a synthetic one when the shared data are absent."""
+    root = Path(
+        os.environ.get("PLACEREC_SHARED_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data")
+    )
+    seq = root / "tum" / "rgbd_dataset_freiburg1_xyz_first10"
+    depths = sorted((seq / "depth").glob("*.png"))
+    colours = sorted((seq / "rgb").glob("*"))
+    if depths and colours:
+        from PIL import Image
+
+        depth = np.asarray(Image.open(depths[0]))
+        colour = np.asarray(Image.open(colours[0]).convert("RGB"))
+        return RGBDFrame("tum", depth, 5000.0, TUM_FR1, colour), f"TUM fr1/xyz {depths[0].name}"
+    return synthetic_frame(), "synthetic room corner + box (shared data not found)"
+
+
+def synthetic_frame(height: int = 480, width: int = 640) -> RGBDFrame:
+    """A camera looking into a room corner (floor, two walls) with a box on the floor; depth in mm."""
+    v, u = np.mgrid[0:height, 0:width].astype(np.float64)
+    rays = np.stack([(u - TUM_FR1.cx) / TUM_FR1.fx, (v - TUM_FR1.cy) / TUM_FR1.fy, np.ones_like(u)], axis=-1)
+    # Planes n.x = d in camera coordinates; depth = nearest positive hit.
+    planes = [
+        ((0.0, -1.0, 0.0), -1.2),
+        ((0.0, 0.0, 1.0), 4.0),
+        ((1.0, 0.0, 0.3), 2.5),
+        ((-1.0, 0.0, 0.4), 2.0),
+    ]
+    t = np.full((height, width), np.inf)
+    for normal, dist in planes:
+        denom = rays @ np.asarray(normal)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            hit = dist / denom
+        t = np.where((hit > 0) & (hit < t), hit, t)
+    box_lo, box_hi = np.array([-0.3, 0.6, 1.8]), np.array([0.3, 1.2, 2.4])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1, t2 = (box_lo - 0.0) / rays, (box_hi - 0.0) / rays
+    near = np.minimum(t1, t2).max(axis=-1)
+    far = np.maximum(t1, t2).min(axis=-1)
+    t = np.where((near <= far) & (near > 0) & (near < t), near, t)
+    depth = np.where(np.isfinite(t), t * 1000.0, 0).astype(np.uint16)
+    colour = np.stack([(u * 0.4) % 256, (v * 0.5) % 256, ((u + v) * 0.3) % 256], axis=-1).astype(np.uint8)
+    return RGBDFrame("synthetic", depth, 1000.0, TUM_FR1, colour)
+
+
+def timings_ms(fn: Callable[[], object], repeats: int) -> tuple[float, float]:
+    """(median, min) wall time of fn() in milliseconds after one warm-up call."""
+    fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - start) * 1e3)
+    return statistics.median(times), min(times)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Run the benchmark and print one line per stage."""
+    argv = sys.argv[1:] if argv is None else argv
+    repeats = 30
+    if argv:
+        # The one option this script has; a parser library would be more code than the script needs.
+        if len(argv) != 2 or argv[0] != "--repeats" or not argv[1].isdigit():
+            raise SystemExit("usage: python bench/bench_preprocess.py [--repeats N]")
+        repeats = int(argv[1])
+    cfg = PreprocessConfig()
+    frame, source = load_frame()
+    height, width = frame.shape
+    stride = pixel_stride(height, width, cfg.max_pixels)
+
+    def backproject():
+        return depth_to_points(
+            frame.depth,
+            frame.depth_scale,
+            frame.intrinsics,
+            frame.color,
+            min_range=cfg.min_range,
+            max_range=cfg.max_range,
+            stride=stride,
+        )
+
+    cloud = backproject()
+    voxel = choose_voxel_size(cloud.xyz, cfg)
+    vox_xyz, vox_rgb = voxel_downsample(cloud.xyz, cloud.rgb, voxel)
+    idx = fixed_count_indices(vox_xyz.shape[0], cfg.num_points, np.random.default_rng(cfg.seed))
+    level0 = vox_xyz[idx]
+    stages = {
+        "backproject": backproject,
+        "voxel (size search + downsample)": lambda: voxel_downsample(
+            cloud.xyz, cloud.rgb, choose_voxel_size(cloud.xyz, cfg)
+        ),
+        "count (fix to 3000)": lambda: fixed_count_indices(
+            vox_xyz.shape[0], cfg.num_points, np.random.default_rng(cfg.seed)
+        ),
+        "normals (at the drawn points)": lambda: estimate_normals(vox_xyz, k=cfg.normal_k, at=np.unique(idx)),
+        "FPS pyramid + kNN": lambda: build_pyramid(level0, cfg.pyramid),
+        "total preprocess_frame": lambda: preprocess_frame(frame, cfg),
+    }
+    print(
+        f"frame: {source}, {width}x{height}, stride {stride} -> {cloud.xyz.shape[0]} points, "
+        f"voxel {voxel:.4f} m -> {vox_xyz.shape[0]} distinct -> {cfg.num_points}"
+    )
+    print(f"{repeats} repeats, 1 thread: median (min) ms")
+    for name, fn in stages.items():
+        median, fastest = timings_ms(fn, repeats)
+        print(f"  {name:34s} {median:7.2f} ({fastest:6.2f})")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,59 @@
+"""kNN tables against brute force, with the point itself dropped."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from model.geometry.errors import GeometryError
+from model.geometry.knn import knn_table
+
+
+def _brute(query: np.ndarray, reference: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """(indices, distances) [M x (k+1)] of the k+1 nearest by a full stable sort."""
+    d = np.linalg.norm(query[:, None, :] - reference[None, :, :], axis=2)
+    order = np.argsort(d, axis=1, kind="stable")[:, : k + 1]
+    return order, np.take_along_axis(d, order, axis=1)
+
+
+# (800, 3000) exercises the k-d tree path, the others the dense path.
+@pytest.mark.parametrize(("m", "n", "k"), [(800, 3000, 98), (300, 800, 50), (100, 300, 20), (20, 40, 10)])
+def test_matches_brute_force_self_dropped(m: int, n: int, k: int) -> None:
+    rng = np.random.default_rng(m + n)
+    reference = rng.normal(size=(n, 3)) * [1.0, 1.0, 0.1]
+    query_idx = rng.choice(n, size=m, replace=False)
+    query = reference[query_idx]
+    table = knn_table(query, reference, k, query_indices=query_idx)
+    assert table.shape == (m, k) and table.dtype == np.int64
+    ref_idx, ref_dist = _brute(query, reference, k)
+    assert (ref_idx[:, 0] == query_idx).all()  # the first is the point itself ...
+    assert not (table == query_idx[:, None]).any()  # ... and it is gone
+    assert np.array_equal(table, ref_idx[:, 1:])
+    ours_dist = np.linalg.norm(reference[table] - query[:, None, :], axis=2)
+    np.testing.assert_allclose(ours_dist, ref_dist[:, 1:], atol=1e-12)
+    assert (np.diff(ours_dist, axis=1) >= 0).all()
+    # Without the indices, the first column is dropped, which here is the same.
+    assert np.array_equal(knn_table(query, reference, k), table)
+
+
+@pytest.mark.parametrize("n", [60, 3000])
+def test_duplicates_never_list_the_point_itself(n: int) -> None:
+    rng = np.random.default_rng(5)
+    base = rng.normal(size=(n // 3, 3))
+    reference = np.concatenate([base, base, base])  # every point three times
+    query_idx = np.arange(0, n, 7)
+    table = knn_table(reference[query_idx], reference, 10, query_indices=query_idx)
+    assert not (table == query_idx[:, None]).any()
+    d = np.linalg.norm(reference[table] - reference[query_idx][:, None, :], axis=2)
+    assert np.allclose(d[:, :2], 0.0)  # its two copies come first
+    assert (np.diff(d, axis=1) >= -1e-12).all()
+
+
+def test_bad_input() -> None:
+    pts = np.zeros((10, 3))
+    with pytest.raises(GeometryError):
+        knn_table(pts, pts, 10)
+    with pytest.raises(GeometryError):
+        knn_table(pts, pts[:, :2], 3)
+    with pytest.raises(GeometryError):
+        knn_table(pts, pts, 3, query_indices=np.arange(9))
