@@ -1,0 +1,126 @@
+"""CSCC (Cross Source Context Cluster): query centres x candidate centres -> one local score per candidate.
+
+Spec section 4 (the authors' ``CrossCluster.forward``). Centres are split into H heads of d channels
+(head-major, as SCC writes them). For a query Q (M_q centres) and a candidate D (M_d centres), per head:
+
+    C_ij  = sigmoid(beta2 + alpha2 * cos(Q_i, D_j))      on the raw SCC outputs       [M_q x M_d]
+    keep the max_matches (500) largest of the M_q*M_d (10 000) entries, zero the rest (masked C)
+    h_ij  = l_c([C_ij * l_q(Q_i), C_ij * l_d(D_j)])      l_q, l_d: d -> 128 -> d, l_c: 2d -> 128 -> d
+    g_j   = sum_i h_ij / (1 + sum_i C_ij)
+    g     = sum_j g_j / (1 + mean_i sum_j C_ij)                                           [d]
+    concat heads -> l_f: H*d -> 128 -> 1 -> sigmoid = the local score r_s
+
+alpha2 (init 1) and beta2 (init 0) are learned scalars shared by the heads; l_q, l_d, l_c are shared by
+the heads too. Masked pairs have zero input to l_c, so in the authors' code each contributes l_c(0)
+(zero only while the biases are zero); ``masked_pairs="excluded"`` drops them instead (the paper's
+wording). The normalisers use the masked C in both modes.
+
+Two implementations of the same function (RerankerConfig.cscc_impl):
+    "naive": the literal form above, l_c on all M_q*M_d pairs (~1 GMAC and ~0.8 GB of activations
+        per query-candidate pair at the paper size). Kept as the reference the fast form is tested
+        against.
+    "fast": ``model.rerankers.cscc_fast`` (spec 11.3): masked pairs in closed form, l_c's first layer
+        split into per-centre query and candidate parts, its second (linear) layer applied after the
+        sums, so only the kept pairs cost a GELU.
+
+Top-k: ``torch.topk`` over the flattened M_q*M_d pairs of each head and candidate, ranked on the
+logits alpha2 * cos (``top_pairs``), which order the pairs as C does since beta2 is a common shift and
+the sigmoid is increasing. Both implementations select there, so they keep the same pairs bit for bit.
+Which of two equal correlations is kept is unspecified (ties have probability zero for continuous
+features); ranking on logits only settles ties that float32 sigmoid would create by rounding two
+different logits to one C.
+
+Cost (paper size, one query x N candidates, torch CPU, see bench/bench_rerank_torch.py): the fast form is
+~20-30x cheaper than the naive one; what is left is dominated by the top-k over 8 x 10 000 logits and
+the 8 x 500 x 128 GELUs per candidate, both of which the exact function needs.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from model.rerankers.base import init_linear_weights
+from model.rerankers.config import RerankerConfig
+from model.rerankers.cscc_fast import fast_features
+from model.rerankers.mlp import Mlp
+
+
+class CSCC(nn.Module):
+    """Cross Source Context Cluster (see the module docstring)."""
+
+    def __init__(self, cfg: RerankerConfig) -> None:
+        super().__init__()
+        self.heads, self.head_dim = cfg.heads, cfg.head_dim
+        self.max_matches = cfg.max_matches
+        self.masked_pairs = cfg.masked_pairs
+        self.impl = cfg.cscc_impl
+        d = cfg.head_dim
+        self.alpha = nn.Parameter(torch.ones(1))
+        self.beta = nn.Parameter(torch.zeros(1))
+        self.l_q = Mlp(d, cfg.cscc_hidden, d)
+        self.l_d = Mlp(d, cfg.cscc_hidden, d)
+        self.l_c = Mlp(2 * d, cfg.cscc_hidden, d)
+        self.l_f = Mlp(cfg.centre_dim, cfg.score_hidden, 1)
+        init_linear_weights(self, cfg.init_std)
+
+    def split_heads(self, x: torch.Tensor) -> torch.Tensor:
+        """[... x M x H*d] -> [... x H x M x d]."""
+        return x.unflatten(-1, (self.heads, self.head_dim)).transpose(-3, -2)
+
+    def match_logits(self, query: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
+        """alpha2 * cos(Q_i, D_j) per head: the correlation logits without beta2, which ranks the pairs.
+
+        query [B x M_q x H*d], candidates [B x N x M_d x H*d] -> [B x N x H x M_q*M_d] (pair i*M_d + j).
+        alpha2 scales the M_q normalised query centres rather than the M_q*M_d cosines.
+        """
+        heads, d = self.heads, self.head_dim
+        qn = self.alpha * F.normalize(query.unflatten(-1, (heads, d)), dim=-1).transpose(1, 2)
+        cn = F.normalize(candidates.unflatten(-1, (heads, d)), dim=-1).permute(0, 1, 3, 4, 2)
+        return (qn.unsqueeze(1) @ cn).flatten(-2)  # [B x 1 x H x M_q x d] @ [B x N x H x d x M_d]
+
+    def top_pairs(self, logits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """logits [... x M_q*M_d] (match_logits) -> (kept logits, kept pair indices), each [... x K].
+
+        Ranked on the logits, which order the pairs as C = sigmoid(beta2 + logits) does; where float32
+        sigmoid would round two different logits to one C, this breaks the tie (any choice among equal
+        C is the literal top-k). Both implementations select here, so they keep the same pairs.
+        """
+        return logits.topk(self.max_matches, dim=-1, sorted=False)
+
+    def naive_features(self, query: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
+        """The literal form: query [B x M_q x H*d], candidates [B x N x M_d x H*d] -> g [B x N x H*d]."""
+        b, n, m_d = candidates.shape[0], candidates.shape[1], candidates.shape[2]
+        m_q = query.shape[1]
+        logits = self.match_logits(query, candidates)  # [B x N x H x M_q*M_d]
+        _, top = self.top_pairs(logits)
+        # Sizes from the inputs, not zeros_like(logits): the ONNX tracer would freeze that into a constant.
+        keep = torch.zeros(b, n, self.heads, m_q * m_d, dtype=logits.dtype, device=logits.device)
+        keep = keep.scatter(-1, top, 1.0).unflatten(-1, (m_q, m_d))
+        corr = torch.sigmoid(self.beta + logits).unflatten(-1, (m_q, m_d)) * keep  # masked C
+        lq = self.l_q(self.split_heads(query)).unsqueeze(1).unsqueeze(-2)  # [B x 1 x H x M_q x 1 x d]
+        ld = self.l_d(self.split_heads(candidates)).unsqueeze(-3)  # [B x N x H x 1 x M_d x d]
+        w = corr.unsqueeze(-1)
+        pair = torch.cat([w * lq, w * ld], dim=-1)  # both already [B x N x H x M_q x M_d x d]
+        h = self.l_c(pair)  # [B x N x H x M_q x M_d x d]
+        if self.masked_pairs == "excluded":
+            h = h * keep.unsqueeze(-1)
+        g_j = h.sum(dim=-3) / (1.0 + corr.sum(dim=-2)).unsqueeze(-1)  # [B x N x H x M_d x d]
+        g = g_j.sum(dim=-2) / (1.0 + corr.sum(dim=-1).mean(dim=-1)).unsqueeze(-1)  # [B x N x H x d]
+        return g.flatten(-2)
+
+    def features(self, query: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
+        """query [B x M_q x H*d], candidates [B x N x M_d x H*d] -> aggregated g [B x N x H*d]."""
+        if self.impl == "naive":
+            return self.naive_features(query, candidates)
+        return fast_features(self, query, candidates)
+
+    def forward(self, query: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
+        """Local scores.
+
+        query [B x M_q x H*d]: the query frame's SCC centres (100 x 256).
+        candidates [B x N x M_d x H*d]: N candidate frames' SCC centres per query.
+        Returns scores [B x N] in (0, 1), higher = more likely the same place.
+        """
+        return torch.sigmoid(self.l_f(self.features(query, candidates))).squeeze(-1)
