@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import typer
 
-from service.cli import preprocess_cmd, sources_cmd
+from service.cli import dataset_cmd, preprocess_cmd, sources_cmd
 
 app = typer.Typer(
     name="placerec",
@@ -19,6 +19,7 @@ app = typer.Typer(
 )
 app.command("preprocess")(preprocess_cmd.preprocess)
 app.command("sources")(sources_cmd.sources)
+app.add_typer(dataset_cmd.app, name="dataset")
 
 
 @app.command("version")
