@@ -1,0 +1,1 @@
+"""Torch building blocks of the PoCo encoder (spec section 3): PCF layers, reducers, context clusters."""
