@@ -50,7 +50,9 @@ def test_static_imports_follow_the_dependency_direction(package: str) -> None:
 def test_serving_path_and_geometry_never_load_torch_at_run_time() -> None:
     modules = ["service", "service.cli.app", "index", "model.geometry", "model.data.sources"]
     modules += [
-        f"model.geometry.{p.stem}" for p in sorted((ROOT / "model/geometry").glob("*.py")) if p.stem != "__init__"
+        f"model.geometry.{p.stem}"
+        for p in sorted((ROOT / "model/geometry").glob("*.py"))
+        if p.stem != "__init__"
     ]
     code = "import importlib, sys\n" + "".join(f"importlib.import_module({m!r})\n" for m in modules)
     code += "print('torch' in sys.modules)\n"

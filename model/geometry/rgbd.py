@@ -44,7 +44,9 @@ def depth_to_metres(depth: np.ndarray, depth_scale: float) -> np.ndarray:
     if depth.ndim != 2:
         raise GeometryError(f"depth must be a 2-D image, got shape {depth.shape}")
     if not np.isfinite(depth_scale) or depth_scale <= 0:
-        raise GeometryError(f"depth_scale must be a positive number of depth units per metre, got {depth_scale}")
+        raise GeometryError(
+            f"depth_scale must be a positive number of depth units per metre, got {depth_scale}"
+        )
     raw = depth
     if np.issubdtype(raw.dtype, np.integer):
         invalid = (raw == 0) | (raw == INVALID_DEPTH_SENTINEL)

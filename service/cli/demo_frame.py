@@ -32,10 +32,16 @@ def _box_hits(rays: np.ndarray) -> np.ndarray:
 
 def demo_frame(width: int = 640, height: int = 480) -> RGBDFrame:
     """Render the demo room: depth [H x W] uint16 (1/1000 m), colour [H x W x 3] uint8 with checker texture."""
-    intrinsics = Intrinsics(fx=525.0 * width / 640, fy=525.0 * height / 480, cx=width / 2 - 0.5, cy=height / 2 - 0.5)
+    intrinsics = Intrinsics(
+        fx=525.0 * width / 640, fy=525.0 * height / 480, cx=width / 2 - 0.5, cy=height / 2 - 0.5
+    )
     u, v = np.meshgrid(np.arange(width), np.arange(height))
     rays = np.stack(
-        [(u - intrinsics.cx) / intrinsics.fx, (v - intrinsics.cy) / intrinsics.fy, np.ones_like(u, dtype=float)],
+        [
+            (u - intrinsics.cx) / intrinsics.fx,
+            (v - intrinsics.cy) / intrinsics.fy,
+            np.ones_like(u, dtype=float),
+        ],
         axis=-1,
     ).reshape(-1, 3)
     t = np.minimum(_room_hits(rays), _box_hits(rays))

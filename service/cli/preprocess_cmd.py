@@ -16,7 +16,9 @@ def preprocess(
         Path | None, typer.Argument(help="A sequence folder of the chosen --source; omit with --demo.")
     ] = None,
     source: Annotated[str, typer.Option(help="Reader for PATH (see `placerec sources`).")] = "tum",
-    demo: Annotated[bool, typer.Option("--demo", help="Use a rendered demo frame instead of a dataset.")] = False,
+    demo: Annotated[
+        bool, typer.Option("--demo", help="Use a rendered demo frame instead of a dataset.")
+    ] = False,
     limit: Annotated[int, typer.Option(min=1, help="Frames to process from PATH.")] = 5,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object per frame.")] = False,
 ) -> None:

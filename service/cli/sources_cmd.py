@@ -9,7 +9,9 @@ import typer
 
 
 def sources(
-    path: Annotated[Path | None, typer.Argument(help="Optional folder to open with --source and count.")] = None,
+    path: Annotated[
+        Path | None, typer.Argument(help="Optional folder to open with --source and count.")
+    ] = None,
     source: Annotated[str | None, typer.Option(help="Reader to open PATH with.")] = None,
 ) -> None:
     """List the registered readers; with PATH and --source, print how many frames the folder yields."""
