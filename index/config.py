@@ -1,0 +1,141 @@
+"""Configuration of maps (recorded in the map's manifest) and of opening them (runtime knobs).
+
+`MapConfig` is a property of the map: the shapes of what it stores and the model that encoded it. It is
+fixed at `create_map` and travels with exports. `IndexConfig` describes the FAISS index derived from
+the records; a map records its own, and `OpenOptions.index` may override it at open (the index is only
+a cache, so switching exact <-> HNSW never needs re-ingesting). `OpenOptions` holds the runtime knobs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+VerifyMode = Literal["full", "lazy"]
+
+
+@dataclass(frozen=True)
+class IndexConfig:
+    """The FAISS index over the global descriptors (inner product; scores are higher-is-better)."""
+
+    # Exact search (IndexIDMap2 over IndexFlatIP) below this many live frames, HNSW from it on. Exact
+    # search over 50k x 256 floats is ~3 ms on one core, about where HNSW starts to pay for its build.
+    hnsw_threshold: int = 50_000
+    # Going back to exact only below threshold * this, so a map near the threshold does not flip-flop.
+    hnsw_hysteresis: float = 0.8
+    hnsw_m: int = 32
+    hnsw_ef_construction: int = 80
+    # efSearch is max(hnsw_ef_search, top_n).
+    hnsw_ef_search: int = 128
+    # HNSW cannot remove vectors: deleted ids become tombstones filtered at search time, and the graph
+    # is rebuilt (from the vectors it stores) once tombstones exceed this fraction of its size.
+    tombstone_rebuild_fraction: float = 0.2
+
+    def __post_init__(self) -> None:
+        if self.hnsw_threshold < 0:
+            raise ValueError("hnsw_threshold must be >= 0")
+        if not 0.0 < self.hnsw_hysteresis <= 1.0:
+            raise ValueError("hnsw_hysteresis must be in (0, 1]")
+        if self.hnsw_m < 4 or self.hnsw_ef_construction < 1 or self.hnsw_ef_search < 1:
+            raise ValueError("hnsw_m >= 4, hnsw_ef_construction >= 1 and hnsw_ef_search >= 1 are required")
+        if not 0.0 < self.tombstone_rebuild_fraction <= 1.0:
+            raise ValueError("tombstone_rebuild_fraction must be in (0, 1]")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (for the manifest)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> IndexConfig:
+        """Inverse of `to_dict`; unknown keys are ignored so newer manifests stay readable."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in data.items() if k in names})
+
+
+@dataclass(frozen=True)
+class MapConfig:
+    """What a map stores: record shapes and the fingerprint of the model that encoded them.
+
+    The defaults are CSCPR's (256-d global descriptor, 100 SCC centres of 256 channels); tests use tiny
+    shapes. `model_fingerprint` is compared with every ingested record (`ModelMismatch`) and with the
+    service's model before it serves the map.
+    """
+
+    model_fingerprint: str
+    descriptor_dim: int = 256
+    num_centres: int = 100
+    centre_dim: int = 256
+    max_points: int = 4096
+    index: IndexConfig = field(default_factory=IndexConfig)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.model_fingerprint, str) or not self.model_fingerprint:
+            raise ValueError("model_fingerprint must be a non-empty string")
+        for name in ("descriptor_dim", "num_centres", "centre_dim"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive int, got {value!r}")
+        if not isinstance(self.max_points, int) or self.max_points < 0:
+            raise ValueError(f"max_points must be an int >= 0, got {self.max_points!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (for the manifest and exports)."""
+        data = dataclasses.asdict(self)
+        data["index"] = self.index.to_dict()
+        return data
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> MapConfig:
+        """Inverse of `to_dict`."""
+        data = dict(data)
+        index = IndexConfig.from_dict(data.pop("index", {}))
+        names = {f.name for f in dataclasses.fields(cls)}
+        return cls(index=index, **{k: v for k, v in data.items() if k in names})
+
+
+def _default_build_threads() -> int:
+    return max(1, os.cpu_count() or 1)
+
+
+@dataclass(frozen=True)
+class OpenOptions:
+    """Runtime knobs of an opened map (never part of the map itself)."""
+
+    # "full": at open (and at `at_version`), hash every file the version consists of (Lance manifest,
+    # data files, deletion files) against the manifest's checksums -- ~2.2 s/GiB on the dev VM.
+    # "lazy": hash only the manifests and deletion files at open; data are then protected by the
+    # per-row digests checked on every read (see `verify_rows_on_read`). Both refuse to serve corrupt data.
+    verify: VerifyMode = "full"
+    # Check the per-row digests of everything read (centres, records, descriptors): ~1 ms per 1 MB.
+    verify_rows_on_read: bool = True
+    # After each commit, read the new rows back and compare their digests with what was sent, before
+    # acknowledging (catches a storage layer that wrote something else than it was given).
+    verify_writes: bool = True
+    # Override of the map's recorded `IndexConfig` (e.g. force HNSW for a benchmark).
+    index: IndexConfig | None = None
+    # FAISS OpenMP threads per query. OpenMP's thread count is per calling thread, so each search sets
+    # it for its own thread only; 1 keeps one query from fanning out over every core under load.
+    search_threads: int = 1
+    # OpenMP threads for index (re)builds.
+    build_threads: int = field(default_factory=_default_build_threads)
+    # Threads hashing files at open.
+    hash_threads: int = 2
+    # The index cache is rewritten after a commit once this many frames changed since it was last
+    # written, or `index_cache_fraction` of the map, whichever is larger; and at `close()`. An opener
+    # catches a stale cache up from the records, so a rare rewrite only costs open time. 0 = every commit.
+    index_cache_min_changes: int = 1024
+    index_cache_fraction: float = 0.1
+    # Readers may write the cache too (atomically); off for read-only deployments.
+    write_index_cache: bool = True
+    # Seconds to wait for the map's writer lock before raising `MapBusy`.
+    lock_timeout_s: float = 30.0
+
+    def __post_init__(self) -> None:
+        if self.verify not in ("full", "lazy"):
+            raise ValueError(f"verify must be 'full' or 'lazy', got {self.verify!r}")
+        if self.search_threads < 1 or self.build_threads < 1 or self.hash_threads < 1:
+            raise ValueError("thread counts must be >= 1")
+        if self.index_cache_min_changes < 0 or self.index_cache_fraction < 0:
+            raise ValueError("index cache thresholds must be >= 0")

@@ -1,0 +1,92 @@
+"""Per-row digests: what lets every read check exactly the bytes it read.
+
+File checksums (`index.checksums`) prove a whole file is as written, but hashing a data file costs its
+full size while a query reads 20 rows of it. So each row also carries four 128-bit BLAKE2b digests,
+one per group of columns that is read together:
+
+  ident       key, frame_id                       read at every open (the id mapping)
+  descriptor  key, descriptor                      read when the FAISS index is built or caught up
+  centres     key, centres, centre_xyz             read by `fetch_centres` (the query hot path)
+  record      key, frame_id, pose, intrinsics, timestamp, fingerprint, points   read by `get_frame`
+
+Each digest is personalised with its group name and includes the row's key, so a digest copied from
+another row or group never verifies. Variable-length fields are length-prefixed so concatenations are
+unambiguous. Arrays are hashed in little-endian byte order, the same on every machine.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import struct
+
+import numpy as np
+
+DIGEST_SIZE = 16
+
+_PERSON = {
+    "ident": b"placerec-ident",
+    "descriptor": b"placerec-desc",
+    "centres": b"placerec-centres",
+    "record": b"placerec-record",
+}
+
+
+def _hasher(group: str, key: int) -> hashlib._Hash:
+    h = hashlib.blake2b(digest_size=DIGEST_SIZE, person=_PERSON[group])
+    h.update(struct.pack("<q", int(key)))
+    return h
+
+
+def _text(h: hashlib._Hash, text: str) -> None:
+    data = text.encode("utf-8")
+    h.update(struct.pack("<I", len(data)))
+    h.update(data)
+
+
+def _le(arr: np.ndarray, dtype: str) -> memoryview:
+    # A flat uint8 view: memoryview.cast refuses empty multi-dimensional arrays (frames with 0 points).
+    return memoryview(np.ascontiguousarray(arr, dtype=dtype).reshape(-1).view(np.uint8))
+
+
+def ident_digest(key: int, frame_id: str) -> bytes:
+    """Digest of the id mapping of one row."""
+    h = _hasher("ident", key)
+    _text(h, frame_id)
+    return h.digest()
+
+
+def descriptor_digest(key: int, descriptor: np.ndarray) -> bytes:
+    """Digest of one row's global descriptor [D] float32."""
+    h = _hasher("descriptor", key)
+    h.update(_le(descriptor, "<f4"))
+    return h.digest()
+
+
+def centres_digest(key: int, centres: np.ndarray, centre_xyz: np.ndarray) -> bytes:
+    """Digest of one row's centres [C x Dc] float16 and centre coordinates [C x 3] float32."""
+    h = _hasher("centres", key)
+    h.update(_le(centres, "<f2"))
+    h.update(_le(centre_xyz, "<f4"))
+    return h.digest()
+
+
+def record_digest(
+    key: int,
+    frame_id: str,
+    timestamp: float | None,
+    model_fingerprint: str,
+    pose: np.ndarray,
+    intrinsics: tuple[float, float, float, float, int, int],
+    points: np.ndarray,
+) -> bytes:
+    """Digest of one row's remaining fields (pose [4 x 4] float64, points [P x 9] float16, ...)."""
+    h = _hasher("record", key)
+    _text(h, frame_id)
+    h.update(b"\x00" if timestamp is None else b"\x01" + struct.pack("<d", timestamp))
+    _text(h, model_fingerprint)
+    h.update(_le(pose, "<f8"))
+    fx, fy, cx, cy, width, height = intrinsics
+    h.update(struct.pack("<ddddii", fx, fy, cx, cy, width, height))
+    h.update(struct.pack("<I", points.shape[0]))
+    h.update(_le(points, "<f2"))
+    return h.digest()

@@ -1,0 +1,116 @@
+"""Typed errors of the map store.
+
+Every error names what it is about (map, frame, field, file) so that the service can turn it into a
+precise problem response without parsing messages. They all derive from `StoreError`; the ones that
+mean "no such thing" also derive from `LookupError`, the ones that mean "bad input" from `ValueError`.
+"""
+
+from __future__ import annotations
+
+
+class StoreError(Exception):
+    """Base class of every error raised by `index`."""
+
+
+class InvalidMapName(StoreError, ValueError):
+    """A map name does not match the allowed pattern (see `index.names.MAP_NAME_PATTERN`)."""
+
+    def __init__(self, name: object, reason: str) -> None:
+        super().__init__(f"invalid map name {name!r}: {reason}")
+        self.name = name
+        self.reason = reason
+
+
+class MapNotFound(StoreError, LookupError):
+    """No map of that name exists in the store (or it was deleted while open)."""
+
+    def __init__(self, name: str, detail: str = "") -> None:
+        super().__init__(f"map {name!r} not found" + (f": {detail}" if detail else ""))
+        self.name = name
+
+
+class MapExists(StoreError):
+    """`create_map` / `import_map` with a name that is already taken."""
+
+    def __init__(self, name: str) -> None:
+        super().__init__(f"map {name!r} already exists")
+        self.name = name
+
+
+class MapBusy(StoreError, TimeoutError):
+    """The writer lock of a map (or the store lock) could not be taken within the timeout."""
+
+    def __init__(self, name: str, timeout_s: float) -> None:
+        super().__init__(f"map {name!r} is locked by another writer (waited {timeout_s:.1f} s)")
+        self.name = name
+        self.timeout_s = timeout_s
+
+
+class MapClosed(StoreError):
+    """An operation on a `Map` after `close()`."""
+
+    def __init__(self, name: str) -> None:
+        super().__init__(f"map {name!r} is closed")
+        self.name = name
+
+
+class FrameNotFound(StoreError, LookupError):
+    """One or more frame ids are not in the map (at the version read)."""
+
+    def __init__(self, map_name: str, frame_ids: list[str], version: int) -> None:
+        shown = ", ".join(repr(f) for f in frame_ids[:5]) + (" ..." if len(frame_ids) > 5 else "")
+        super().__init__(f"map {map_name!r} v{version}: no frame {shown}")
+        self.map_name = map_name
+        self.frame_ids = list(frame_ids)
+        self.version = version
+
+
+class VersionNotFound(StoreError, LookupError):
+    """`at_version` / `rollback` to a version that was never acknowledged."""
+
+    def __init__(self, map_name: str, version: int, known: list[int]) -> None:
+        tail = f"; known versions {known[0]}..{known[-1]}" if known else ""
+        super().__init__(f"map {map_name!r} has no acknowledged version {version}{tail}")
+        self.map_name = map_name
+        self.version = version
+
+
+class CorruptMapError(StoreError):
+    """A file of the map fails its checksum, is missing, or cannot be decoded: the map refuses to serve.
+
+    `path` is the offending file (relative to the map folder when known); `reason` says what failed.
+    """
+
+    def __init__(self, map_name: str, reason: str, path: str | None = None) -> None:
+        where = f" ({path})" if path else ""
+        super().__init__(f"map {map_name!r} is corrupt{where}: {reason}")
+        self.map_name = map_name
+        self.reason = reason
+        self.path = path
+
+
+class CorruptExportError(CorruptMapError):
+    """An export file fails its checksum or cannot be decoded; nothing was imported."""
+
+
+class ModelMismatch(StoreError, ValueError):
+    """A record was encoded by another model than the one the map was built with."""
+
+    def __init__(self, map_name: str, frame_id: str, expected: str, got: str) -> None:
+        super().__init__(
+            f"map {map_name!r}: frame {frame_id!r} has model fingerprint {got!r}, the map holds {expected!r}"
+        )
+        self.map_name = map_name
+        self.frame_id = frame_id
+        self.expected = expected
+        self.got = got
+
+
+class InvalidRecord(StoreError, ValueError):
+    """A frame record has a bad shape, a non-finite value, a non-rigid pose, a bad id... (names the field)."""
+
+    def __init__(self, frame_id: object, field: str, reason: str) -> None:
+        super().__init__(f"frame {frame_id!r}: field {field!r}: {reason}")
+        self.frame_id = frame_id
+        self.field = field
+        self.reason = reason

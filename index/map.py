@@ -1,0 +1,529 @@
+"""An opened map: reads through the current view, writes as acknowledged versions.
+
+Write protocol (one writer per map: an in-process mutex plus an fcntl lock on `writer.lock`):
+  1. take the locks, re-read our manifest (another process may have committed) and catch up;
+  2. if Lance has versions newer than our head (a writer died between Lance's commit and ours), restore
+     the head as Lance's newest version, so the next commit builds on acknowledged data only;
+  3. commit the batch to Lance (one Lance version: append, merge-insert for re-sent ids, or delete);
+  4. hash and fsync every new file, fsync their folders;
+  5. build the next view (index updated copy-on-write) and read the written rows back against the
+     digests we computed (`verify_writes`);
+  6. write our manifest atomically naming the new version: *this* is the acknowledgement;
+  7. swap the view, maybe rewrite the index cache, return the version.
+A crash before 6 leaves the map at its previous version (the Lance version is rolled back by 2 of the
+next writer); after 6 the batch is durable and complete. Readers never take a lock: they read our
+manifest (replaced atomically) and Lance files (immutable).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import lance
+import numpy as np
+import pyarrow as pa
+
+from index.checksums import FileSum, hash_file
+from index.config import MapConfig, OpenOptions
+from index.durability import fsync_dir, parallel_io, remove_stale_tmp
+from index.errors import CorruptMapError, FrameNotFound, MapClosed, MapNotFound, VersionNotFound
+from index.index_cache import prune_caches, write_cache
+from index.lance_errors import lance_errors
+from index.locks import LockGone, exclusive_lock
+from index.manifest import MANIFEST_NAME, Manifest, VersionEntry, load_manifest, save_manifest
+from index.names import validate_frame_id
+from index.records import FrameRecord, normalize_batch
+from index.schema import bad_rows, records_to_table
+from index.verify import RECORDS_DIR, VerifiedFiles, lance_manifest_paths, list_files, verify_all
+from index.view import Centres, MapView, OpenReport, RowMap, SearchHit, ViewContext, build_view, cache_header
+
+log = logging.getLogger(__name__)
+
+WRITER_LOCK = "writer.lock"
+CACHE_DIR = "index"
+
+
+@dataclass(frozen=True)
+class VersionInfo:
+    """One acknowledged version of a map."""
+
+    version: int
+    op: str  # create | import | add | delete | rollback
+    committed_at: float  # unix seconds
+    frame_count: int
+    tag: str | None
+    source_version: int | None  # for a rollback: the version it restored
+
+
+@dataclass(frozen=True)
+class VerifyReport:
+    """What `Map.verify` checked (it raises `CorruptMapError` on the first problem instead)."""
+
+    files: int
+    bytes: int
+    rows: int
+    seconds: float
+
+
+class Map:
+    """One map of a `MapStore`, opened for reading and writing (see the module docstring).
+
+    Reads (`search`, `fetch_centres`, `get_frame`...) go to the current view and are safe from any
+    number of threads, concurrently with one writing thread. Another process's commits become
+    visible after `refresh()` (a writer of this object sees them before each commit anyway).
+    """
+
+    def __init__(self, map_dir: Path, name: str, options: OpenOptions) -> None:
+        """Open the map in `map_dir` (use `MapStore.open_map`)."""
+        self._dir = map_dir
+        self._options = options
+        try:
+            manifest = load_manifest(map_dir, name)
+        except FileNotFoundError as exc:
+            raise MapNotFound(name) from exc
+        self._manifest = manifest
+        self._ctx = ViewContext(
+            name=name,
+            map_dir=map_dir,
+            map_uuid=manifest.uuid,
+            config=manifest.config,
+            index_config=options.index or manifest.config.index,
+            options=options,
+            verified=VerifiedFiles(),
+        )
+        self._write_mutex = threading.Lock()
+        self._cache_mutex = threading.Lock()
+        self._closed = False
+        view, report = build_view(self._ctx, manifest, manifest.head_entry)
+        self._view = view
+        self.open_report: OpenReport = report
+        self._unpersisted = 0 if report.index_source == "cache" else max(report.index_changes, 1)
+        self._maybe_persist_index()
+
+    # properties ----------------------------------------------------------------------------------
+    @property
+    def name(self) -> str:
+        """The map's name."""
+        return self._ctx.name
+
+    @property
+    def config(self) -> MapConfig:
+        """The map's config (shapes, model fingerprint, recorded index config)."""
+        return self._ctx.config
+
+    @property
+    def version(self) -> int:
+        """The acknowledged version the current view reads."""
+        return self._live().version
+
+    @property
+    def frame_count(self) -> int:
+        """Frames in the current version."""
+        return self._live().frame_count
+
+    @property
+    def index_kind(self) -> str:
+        """The current index kind: "flat" (exact) or "hnsw"."""
+        return self._live().index.kind
+
+    def snapshot(self) -> MapView:
+        """The current view: use it for several reads that must see one version."""
+        return self._live()
+
+    # reads ---------------------------------------------------------------------------------------
+    def search(self, descriptor: np.ndarray, top_n: int = 20) -> list[SearchHit]:
+        """`(frame_id, score)` of the `top_n` best frames by inner product (see `MapView.search`)."""
+        return self._live().search(descriptor, top_n)
+
+    def fetch_centres(self, frame_ids: list[str]) -> Centres:
+        """Centres [N x C x Dc] float16 and coordinates [N x C x 3] of `frame_ids`, in one read."""
+        return self._live().fetch_centres(frame_ids)
+
+    def get_frame(self, frame_id: str) -> FrameRecord:
+        """The full stored record of one frame."""
+        return self._live().get_frame(frame_id)
+
+    def get_frames(self, frame_ids: list[str]) -> list[FrameRecord]:
+        """Full stored records of several frames, in one read."""
+        return self._live().get_frames(frame_ids)
+
+    def frame_ids(self) -> list[str]:
+        """All frame ids of the current version."""
+        return self._live().frame_ids()
+
+    def __contains__(self, frame_id: object) -> bool:
+        return frame_id in self._live()
+
+    def versions(self) -> list[VersionInfo]:
+        """Every acknowledged version, oldest first."""
+        self._check_open()
+        return [
+            VersionInfo(e.version, e.op, e.committed_at, e.frame_count, e.tag, e.source_version)
+            for e in self._manifest.versions
+        ]
+
+    def at_version(self, version: int) -> MapView:
+        """A read-only view of an acknowledged version (its files verified per the verify mode)."""
+        view = self._live()
+        if version == view.version:
+            return view
+        manifest = self._manifest
+        if manifest.entry(version) is None:
+            manifest = self._load_manifest()
+        entry = manifest.entry(version)
+        if entry is None:
+            raise VersionNotFound(self.name, version, [v.version for v in manifest.versions])
+        return build_view(self._ctx, manifest, entry, base=view)[0]
+
+    def refresh(self) -> int:
+        """Pick up versions committed by other processes; returns the current version."""
+        with self._write_mutex:
+            self._catch_up(self._load_manifest())
+        return self.version
+
+    # writes --------------------------------------------------------------------------------------
+    def add_frames(self, records: Sequence[FrameRecord], *, tag: str | None = None) -> int:
+        """Store a batch of frames as one new version and return it (once durable).
+
+        Idempotent by frame id: a frame id already in the map is replaced by the new record (with a
+        new FAISS key). The batch is all-or-nothing. Raises `InvalidRecord` / `ModelMismatch` before
+        anything is written. An empty batch commits nothing and returns the current version.
+        """
+        batch = normalize_batch(list(records), self.config, self.name)
+        if not batch:
+            return self.version
+        with self._writing() as manifest:
+            view = self._view
+            replaces = any(r.frame_id in view for r in batch)
+            keys = np.arange(manifest.next_key, manifest.next_key + len(batch), dtype=np.int64)
+            table = records_to_table(batch, keys, self.config)
+            vectors = {int(k): r.descriptor for k, r in zip(keys, batch, strict=True)}
+
+            def write() -> lance.LanceDataset:
+                if replaces:
+                    target = lance.dataset(str(self._records_dir))
+                    target.merge_insert(
+                        "frame_id"
+                    ).when_matched_update_all().when_not_matched_insert_all().execute(table)
+                    return target
+                return lance.write_dataset(table, str(self._records_dir), mode="append")
+
+            def known(wanted: np.ndarray) -> np.ndarray | None:
+                if all(int(k) in vectors for k in wanted):
+                    return np.stack([vectors[int(k)] for k in wanted])
+                return None
+
+            rows = None if replaces else view.rows.appended(keys, [r.frame_id for r in batch])
+            return self._commit(
+                manifest, "add", tag, write, next_key=int(keys[-1]) + 1, written=table, known=known, rows=rows
+            )
+
+    def delete_frames(
+        self, frame_ids: Sequence[str], *, missing_ok: bool = False, tag: str | None = None
+    ) -> int:
+        """Delete frames as one new version and return it.
+
+        Raises `FrameNotFound` if an id is not in the map, unless `missing_ok` (then unknown ids are
+        skipped, and nothing at all to delete commits nothing).
+        """
+        if isinstance(frame_ids, str):
+            raise TypeError("frame_ids must be a list of strings, not one string")
+        ids = list(dict.fromkeys(validate_frame_id(f) for f in frame_ids))
+        with self._writing() as manifest:
+            view = self._view
+            missing = [f for f in ids if f not in view]
+            if missing and not missing_ok:
+                raise FrameNotFound(self.name, missing, view.version)
+            keys = sorted(view.key_of(f) for f in ids if f in view)
+            if not keys:
+                return view.version
+
+            def write() -> lance.LanceDataset:
+                target = lance.dataset(str(self._records_dir))
+                # Keys are integers: the predicate needs no quoting of user strings.
+                result = target.delete(f"key IN ({', '.join(map(str, keys))})")
+                deleted = result["num_deleted_rows"] if isinstance(result, dict) else len(keys)
+                if deleted != len(keys):
+                    raise CorruptMapError(self.name, f"delete removed {deleted} rows, expected {len(keys)}")
+                return target
+
+            rows = view.rows.without(np.asarray(keys, dtype=np.int64))
+            return self._commit(manifest, "delete", tag, write, next_key=manifest.next_key, rows=rows)
+
+    def rollback(self, version: int, *, tag: str | None = None) -> int:
+        """Make the content of an earlier acknowledged `version` current, as a new version (returned).
+
+        Nothing is lost: the versions after `version` stay readable with `at_version`.
+        """
+        with self._writing() as manifest:
+            entry = manifest.entry(version)
+            if entry is None:
+                raise VersionNotFound(self.name, version, [v.version for v in manifest.versions])
+            # Verify what is being restored before it becomes the head.
+            build_view(self._ctx, manifest, entry, base=self._view)
+
+            def write() -> lance.LanceDataset:
+                target = lance.dataset(str(self._records_dir), version=version)
+                target.restore()
+                return target
+
+            return self._commit(
+                manifest, "rollback", tag, write, next_key=manifest.next_key, source_version=version
+            )
+
+    # maintenance ---------------------------------------------------------------------------------
+    def compact(self, *, target_rows_per_fragment: int = 1 << 20, tag: str | None = None) -> int:
+        """Merge the small fragments that batch ingest leaves (one per batch) and drop deleted rows, as a
+        new version with the same frames; returns it (or the current version if nothing was merged).
+
+        Fewer fragments make `fetch_centres` cheaper. Every row is checked against its digests before
+        the new version is acknowledged, since Lance rewrote them. Older versions stay readable.
+        """
+        with self._writing() as manifest:
+            fragments = self._view.dataset.get_fragments()
+            if len(fragments) <= 1 and not any(f.metadata.deletion_file for f in fragments):
+                return self._view.version
+
+            def write() -> lance.LanceDataset:
+                target = lance.dataset(str(self._records_dir))
+                target.optimize.compact_files(
+                    target_rows_per_fragment=target_rows_per_fragment, materialize_deletions=True
+                )
+                return target
+
+            return self._commit(
+                manifest, "compact", tag, write, next_key=manifest.next_key, check_all_rows=True
+            )
+
+    def export(self, path: Path | str) -> Path:
+        """Write the current version to one portable, checksummed file (see `index.export`)."""
+        return self._live().export(path)
+
+    def persist_index(self) -> Path | None:
+        """Write the index cache of the current version now; returns its path (None if disabled)."""
+        return self._persist_index(self._live())
+
+    def verify(self) -> VerifyReport:
+        """Deep check: hash every recorded file of every version (transaction files included), check that
+        every version references recorded files only, and check every row digest of the head.
+
+        Raises `CorruptMapError` on the first problem.
+        """
+        view = self._live()
+        stats = verify_all(self.name, self._dir, self._manifest, self._options.hash_threads)
+        start = time.perf_counter()
+        rows = _check_all_rows(view)
+        return VerifyReport(stats.files, stats.bytes, rows, stats.seconds + time.perf_counter() - start)
+
+    def close(self) -> None:
+        """Write the index cache if it is behind, and release the map. Further calls raise `MapClosed`."""
+        if self._closed:
+            return
+        with contextlib.suppress(MapNotFound, OSError):
+            self._maybe_persist_index(force=True)
+        self._closed = True
+
+    def __enter__(self) -> Map:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        state = "closed" if self._closed else f"v{self._view.version}, {self._view.frame_count} frames"
+        return f"Map({self.name!r}, {state})"
+
+    # internals -----------------------------------------------------------------------------------
+    @property
+    def _records_dir(self) -> Path:
+        return self._dir / RECORDS_DIR
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise MapClosed(self.name)
+
+    def _live(self) -> MapView:
+        self._check_open()
+        return self._view
+
+    def _load_manifest(self) -> Manifest:
+        try:
+            manifest = load_manifest(self._dir, self.name)
+        except FileNotFoundError as exc:
+            raise MapNotFound(self.name, "deleted while open") from exc
+        if manifest.uuid != self._ctx.map_uuid:
+            raise MapNotFound(self.name, "deleted (and re-created) while open")
+        return manifest
+
+    def _catch_up(self, manifest: Manifest) -> None:
+        """Install the view of `manifest.head` if it is not the current one (caller holds the mutex)."""
+        if manifest.head != self._view.version:
+            view, report = build_view(self._ctx, manifest, manifest.head_entry, base=self._view)
+            self._view = view
+            self._unpersisted += report.index_changes
+        self._manifest = manifest
+
+    @contextlib.contextmanager
+    def _writing(self) -> Iterator[Manifest]:
+        """Hold the map's writer locks; yields the freshest manifest with its head as the current view."""
+        self._check_open()
+        with self._write_mutex:
+            try:
+                with exclusive_lock(
+                    self._dir / WRITER_LOCK,
+                    timeout_s=self._options.lock_timeout_s,
+                    name=self.name,
+                    create=False,
+                ):
+                    manifest = self._load_manifest()
+                    self._catch_up(manifest)
+                    self._roll_back_unacknowledged(manifest)
+                    remove_stale_tmp(self._dir, MANIFEST_NAME)
+                    yield manifest
+            except LockGone as exc:
+                raise MapNotFound(self.name, "deleted while open") from exc
+
+    def _roll_back_unacknowledged(self, manifest: Manifest) -> None:
+        with lance_errors(self.name, "list versions"):
+            latest = self._view.dataset.latest_version
+        if latest == manifest.head:
+            return
+        if latest < manifest.head:
+            raise CorruptMapError(
+                self.name, f"Lance's newest version {latest} is older than head {manifest.head}"
+            )
+        log.warning(
+            "map %r: Lance versions %d..%d were never acknowledged (a writer died mid-commit); restoring v%d",
+            self.name,
+            manifest.head + 1,
+            latest,
+            manifest.head,
+        )
+        with lance_errors(self.name, f"restore version {manifest.head}"):
+            lance.dataset(str(self._records_dir), version=manifest.head).restore()
+
+    def _commit(
+        self,
+        manifest: Manifest,
+        op: str,
+        tag: str | None,
+        write: Callable[[], lance.LanceDataset],
+        *,
+        next_key: int,
+        written: pa.Table | None = None,
+        known: Callable[[np.ndarray], np.ndarray | None] | None = None,
+        source_version: int | None = None,
+        check_all_rows: bool = False,
+        rows: RowMap | None = None,
+    ) -> int:
+        records_dir = self._records_dir
+        before = list_files(records_dir)
+        with lance_errors(self.name, "commit"):
+            dataset = write()
+        new = sorted(list_files(records_dir) - before)
+        # One operation may commit several Lance versions (compaction does); the last one is ours.
+        lance_manifests = [p for p in new if p in lance_manifest_paths(int(dataset.version))]
+        if len(lance_manifests) != 1:
+            raise CorruptMapError(
+                self.name, f"Lance committed v{dataset.version} but wrote no manifest for it"
+            )
+        # Lance does not fsync; we do, with the same read that takes the checksum.
+        sums: dict[str, FileSum] = dict(
+            zip(new, parallel_io(lambda rel: hash_file(records_dir / rel, fsync=True), new), strict=True)
+        )
+        # Every folder that gained entries, and the dataset folder (covers a subfolder this commit created).
+        folders = {records_dir / os.path.dirname(rel) for rel in new}
+        parallel_io(fsync_dir, sorted(folders | {records_dir}))
+        entry = VersionEntry(
+            version=int(dataset.version),
+            op=op,
+            committed_at=time.time(),
+            frame_count=int(dataset.count_rows()),
+            lance_manifest=lance_manifests[0],
+            tag=tag,
+            source_version=source_version,
+        )
+        candidate = manifest.with_commit(entry, sums, next_key)
+        self._ctx.verified.add(new)
+        view, report = build_view(
+            self._ctx, candidate, entry, base=self._view, known=known, dataset=dataset, rows=rows
+        )
+        if written is not None and self._options.verify_writes:
+            self._verify_written(view, written)
+        if check_all_rows:
+            _check_all_rows(view)
+        save_manifest(self._dir, candidate)  # the acknowledgement
+        self._manifest = candidate
+        self._view = view
+        self._unpersisted += report.index_changes
+        self._maybe_persist_index()
+        return entry.version
+
+    def _verify_written(self, view: MapView, written: pa.Table) -> None:
+        """Read the rows just committed back and compare them, column by column, with what was sent.
+
+        Byte equality with the input (digests included) implies every digest verifies, and costs a
+        memory compare instead of re-hashing.
+        """
+        keys = written.column("key").to_numpy()
+        stored = view._take(view.rows.positions_of_keys(keys), None)
+        for name in written.column_names:
+            if not stored.column(name).equals(written.column(name)):
+                raise CorruptMapError(
+                    self.name, f"write verification: stored {name!r} differs from the input"
+                )
+
+    def _maybe_persist_index(self, force: bool = False) -> None:
+        if self._unpersisted <= 0 or not self._options.write_index_cache:
+            return
+        view = self._view
+        threshold = max(
+            self._options.index_cache_min_changes, self._options.index_cache_fraction * view.frame_count
+        )
+        if force or self._unpersisted >= threshold:
+            self._persist_index(view)
+
+    def _persist_index(self, view: MapView) -> Path | None:
+        if not self._options.write_index_cache:
+            return None
+        with self._cache_mutex:
+            try:
+                path = write_cache(
+                    self._dir / CACHE_DIR, cache_header(self._ctx, self._manifest, view), view.index
+                )
+                prune_caches(self._dir / CACHE_DIR, view.version)
+            except FileNotFoundError as exc:
+                raise MapNotFound(self.name, "deleted while open") from exc
+            except OSError as exc:  # a cache is an accelerator: failing to write one is not fatal
+                log.warning("map %r: could not write the index cache: %s", self.name, exc)
+                return None
+            if view is self._view:
+                self._unpersisted = 0
+            return path
+
+
+def _check_all_rows(view: MapView) -> int:
+    """Scan every row of `view` and check all four digests; returns the row count."""
+    rows = 0
+    keys = []
+    with lance_errors(view.name, "scan the records"):
+        for batch in view.dataset.to_batches(batch_size=256):
+            table = pa.Table.from_batches([batch])
+            for group in ("ident", "descriptor", "centres", "record"):
+                bad = bad_rows(table, group, view.config)
+                if bad:
+                    raise CorruptMapError(
+                        view.name, f"{group} digest mismatch for keys {bad[:5]}", RECORDS_DIR
+                    )
+            keys.append(table.column("key").to_numpy())
+            rows += table.num_rows
+    if rows != view.frame_count or not np.array_equal(np.concatenate(keys) if keys else [], view.rows.keys):
+        raise CorruptMapError(view.name, f"scan returned {rows} rows, the version has {view.frame_count}")
+    return rows

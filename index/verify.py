@@ -1,0 +1,155 @@
+"""Which files a Lance version consists of, and checking them against our manifest's checksums.
+
+Chain of trust: our manifest verifies itself; it records the checksum of each acknowledged version's
+Lance manifest, so that file is hashed *before* Lance parses it; the fragments it lists then name the
+data and deletion files, which must be recorded too and are hashed according to the verify mode.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import lance
+
+from index.checksums import FileSum, verify_files
+from index.config import VerifyMode
+from index.errors import CorruptMapError
+from index.lance_errors import lance_errors
+from index.manifest import Manifest, VersionEntry
+
+RECORDS_DIR = "records.lance"
+# Lance rewrites this hint in place on every commit (it is only a shortcut to the newest version and
+# is never needed when opening a given version), so it is the one file that cannot be checksummed.
+_MUTABLE = {"_versions/latest_version_hint.json"}
+
+
+@dataclass(frozen=True)
+class VerifyStats:
+    """What one verification hashed."""
+
+    files: int
+    bytes: int
+    seconds: float
+
+
+class VerifiedFiles:
+    """Files already hashed by this process (they are immutable, so once is enough), thread-safe."""
+
+    def __init__(self) -> None:
+        self._done: set[str] = set()
+        self._lock = threading.Lock()
+
+    def pending(self, paths: list[str]) -> list[str]:
+        """The subset of `paths` not verified yet."""
+        with self._lock:
+            return [p for p in paths if p not in self._done]
+
+    def add(self, paths: list[str]) -> None:
+        """Mark `paths` verified (or written and hashed by us)."""
+        with self._lock:
+            self._done.update(paths)
+
+
+def lance_manifest_paths(version: int) -> set[str]:
+    """Where Lance keeps the manifest of `version` (V2 naming, u64::MAX - version, or the old one)."""
+    return {f"_versions/{2**64 - 1 - version}.manifest", f"_versions/{version}.manifest"}
+
+
+def list_files(records_dir: Path) -> set[str]:
+    """Every file under the Lance dataset folder, as paths relative to it (the mutable hint excluded)."""
+    out = set()
+    for root, _, names in os.walk(records_dir):
+        rel_root = os.path.relpath(root, records_dir)
+        for name in names:
+            rel = name if rel_root == "." else f"{rel_root}/{name}"
+            if rel not in _MUTABLE:
+                out.add(rel)
+    return out
+
+
+def fragment_files(dataset: lance.LanceDataset, map_name: str) -> tuple[list[str], list[str]]:
+    """(data files, deletion files) of the dataset's checked-out version, relative to its folder."""
+    data, deletions = [], []
+    for fragment in dataset.get_fragments():
+        meta = fragment.metadata
+        for data_file in meta.files:
+            if getattr(data_file, "base_id", None) is not None:
+                raise CorruptMapError(map_name, "a fragment lives outside the map folder", data_file.path)
+            data.append(f"data/{data_file.path}")
+        if meta.deletion_file is not None:
+            deletions.append(meta.deletion_file.path(fragment.fragment_id))
+    return data, deletions
+
+
+def _check(map_name: str, records_dir: Path, manifest: Manifest, paths: list[str], threads: int) -> int:
+    expected: dict[str, FileSum] = {}
+    for rel in paths:
+        want = manifest.files.get(rel)
+        if want is None:
+            raise CorruptMapError(
+                map_name, "file is not recorded in the map's manifest", f"{RECORDS_DIR}/{rel}"
+            )
+        expected[rel] = want
+    problems = verify_files(records_dir, expected, threads)
+    if problems:
+        rel, why = problems[0]
+        more = f" (and {len(problems) - 1} more files)" if len(problems) > 1 else ""
+        raise CorruptMapError(map_name, why + more, f"{RECORDS_DIR}/{rel}")
+    return sum(expected[p].size for p in paths)
+
+
+def open_version(
+    map_name: str,
+    map_dir: Path,
+    manifest: Manifest,
+    entry: VersionEntry,
+    mode: VerifyMode,
+    verified: VerifiedFiles,
+    threads: int,
+) -> tuple[lance.LanceDataset, VerifyStats]:
+    """Verify the files of `entry` per `mode` and open the Lance dataset at that version.
+
+    "full" hashes the Lance manifest, data files and deletion files; "lazy" the Lance manifest and
+    the (small) deletion files only. Files this process already verified are skipped.
+    """
+    start = time.perf_counter()
+    records_dir = map_dir / RECORDS_DIR
+    n_bytes = 0
+    todo = verified.pending([entry.lance_manifest])
+    n_files = len(todo)
+    n_bytes += _check(map_name, records_dir, manifest, todo, threads)
+    verified.add(todo)
+    with lance_errors(map_name, f"open version {entry.version}"):
+        dataset = lance.dataset(str(records_dir), version=entry.version)
+        data, deletions = fragment_files(dataset, map_name)
+    todo = verified.pending(deletions + (data if mode == "full" else []))
+    # Every referenced file must be recorded, even those this mode does not hash.
+    for rel in data + deletions:
+        if rel not in manifest.files:
+            raise CorruptMapError(
+                map_name, "file is not recorded in the map's manifest", f"{RECORDS_DIR}/{rel}"
+            )
+    n_bytes += _check(map_name, records_dir, manifest, todo, threads)
+    verified.add(todo)
+    n_files += len(todo)
+    return dataset, VerifyStats(n_files, n_bytes, time.perf_counter() - start)
+
+
+def verify_all(map_name: str, map_dir: Path, manifest: Manifest, threads: int) -> VerifyStats:
+    """Hash every recorded file (all versions, transaction files included) and check that every
+    acknowledged version references only recorded files. Raises `CorruptMapError` on the first problem."""
+    start = time.perf_counter()
+    records_dir = map_dir / RECORDS_DIR
+    n_bytes = _check(map_name, records_dir, manifest, sorted(manifest.files), threads)
+    for entry in manifest.versions:
+        with lance_errors(map_name, f"open version {entry.version}"):
+            dataset = lance.dataset(str(records_dir), version=entry.version)
+            data, deletions = fragment_files(dataset, map_name)
+        for rel in [entry.lance_manifest, *data, *deletions]:
+            if rel not in manifest.files:
+                raise CorruptMapError(map_name, f"version {entry.version} references an unrecorded file", rel)
+    return VerifyStats(len(manifest.files), n_bytes, time.perf_counter() - start)
