@@ -1,0 +1,78 @@
+"""Service settings (pydantic-settings): every knob of `placerec serve`, from flags or ``PLACEREC_*``.
+
+Environment variables use the prefix ``PLACEREC_`` and the nested delimiter ``__``, e.g.
+``PLACEREC_STORE=/data``, ``PLACEREC_HTTP_PORT=0`` (0 picks a free port), ``PLACEREC_API_KEYS='["k1 read:*"]'``.
+Settings name artifacts and runtime knobs, never the architecture (that travels with the model folder).
+
+The localization decision (`localize_threshold`, `global_threshold`) is documented on the fields:
+a query is LOCALIZED when its best match scores at least the threshold of the score it is ranked by.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+def shipped_model_dir() -> Path:
+    """The folder of the shipped CPU model, ``model/weights/cpu`` of the installed package.
+
+    Found without importing `model` (serving stays light); the folder may not exist yet, which
+    `Recognizer.open` reports clearly.
+    """
+    spec = importlib.util.find_spec("model")
+    if spec is None or not spec.submodule_search_locations:
+        return Path("model") / "weights" / "cpu"
+    return Path(next(iter(spec.submodule_search_locations))) / "weights" / "cpu"
+
+
+class Settings(BaseSettings):
+    """Everything `placerec serve` can be told; see the module docstring for the environment form."""
+
+    model_config = SettingsConfigDict(env_prefix="PLACEREC_", env_nested_delimiter="__", extra="ignore")
+
+    store: Path = Field(Path("placerec-store"), description="Folder of the embedded map store.")
+    model_dir: Path = Field(default_factory=shipped_model_dir, description="Exported model folder.")
+    host: str = Field("127.0.0.1", description="Interface both servers bind.")
+    http_port: int = Field(8000, ge=0, le=65535, description="REST port; 0 picks a free one.")
+    grpc_port: int = Field(50051, ge=0, le=65535, description="gRPC port; 0 picks a free one.")
+    enable_grpc: bool = Field(True, description="Start the gRPC server beside REST.")
+    api_key_file: Path | None = Field(None, description="File of API keys: one `KEY SCOPE...` per line.")
+    api_keys: list[str] = Field(
+        default_factory=list, description="API keys given inline, each `KEY SCOPE...` like a file line."
+    )
+    intra_op_threads: int = Field(1, ge=1, description="ONNX Runtime threads per inference.")
+    worker_threads: int = Field(4, ge=1, description="Threads running recognizer calls for both transports.")
+    max_body_bytes: int = Field(
+        64 * 1024 * 1024, ge=1024, description="Largest request body (REST) / message (gRPC), bytes."
+    )
+    max_frames_per_request: int = Field(64, ge=1, description="Most frames in one ingest request.")
+    max_image_pixels: int = Field(
+        4096 * 4096, ge=1, description="Largest decoded colour or depth image (width x height)."
+    )
+    max_points: int = Field(2_000_000, ge=1, description="Most points in one point-cloud frame.")
+    top_n: int = Field(20, ge=1, le=1000, description="Default retrieval candidates reranked per query.")
+    top_k: int = Field(5, ge=1, le=1000, description="Default matches returned per query.")
+    max_top_n: int = Field(200, ge=1, description="Largest top_n a client may ask for.")
+    # CSCC scores are sigmoid outputs in (0, 1): "same place" probability of the pair as trained.
+    # 0.5 is the decision boundary the classifier was trained on; calibrated later on data (issue 8).
+    localize_threshold: float = Field(
+        0.5, ge=0.0, le=1.0, description="Rerank score of the best match needed for LOCALIZED."
+    )
+    # Global scores are cosine similarities of L2-normalised descriptors, in [-1, 1]; used only when
+    # a client asks for rerank=false.
+    global_threshold: float = Field(
+        0.8, ge=-1.0, le=1.0, description="Global score needed for LOCALIZED when rerank=false."
+    )
+    verify: str = Field("lazy", description="Map verification at open: 'full' or 'lazy' (see index).")
+    log_level: str = Field("info", description="Python logging level.")
+
+    @field_validator("verify")
+    @classmethod
+    def _verify_mode(cls, value: str) -> str:
+        if value not in ("full", "lazy"):
+            raise ValueError("verify must be 'full' or 'lazy'")
+        return value
