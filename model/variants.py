@@ -1,7 +1,8 @@
 """Registry of named model variants: encoder + reranker + preprocessing, as one frozen ModelConfig.
 
     paper           the authors' configuration (spec 3.3, 4): 29.94 M encoder parameters, 3.8 GMAC/frame.
-    cpu             the served model: a narrow, shallow encoder for 2-core CPU serving (see CPU_ENCODER).
+    cpu             the served model for 2-core CPU serving: a narrow, shallow encoder and a 2-head CSCC
+                    keeping 64 pairs (measured figures at CPU_ENCODER).
     test            tiny, for unit tests.
     attention, no_scc, no_correlation
                     the paper's Table II reranker ablations on the cpu encoder (so they train on CPU).
@@ -19,6 +20,7 @@ from model.rerankers.config import RerankerConfig
 
 __all__ = [
     "CPU_ENCODER",
+    "CPU_RERANKER",
     "PAPER_ENCODER",
     "TEST_ENCODER",
     "VARIANTS",
@@ -66,14 +68,30 @@ class ModelConfig:
 
 PAPER_ENCODER = EncoderConfig()
 
-# The served encoder. Measured with bench/bench_encoder_torch.py (torch, batch 1, 1 and 2 threads) and
-# ONNX Runtime on this project's 2-core machine; see the module notes at the end of this file.
+# The served model, chosen by measurement on this project's 2-core machine (ONNX Runtime 1 intra-op
+# thread unless said, spinning off, random init, machine shared with other jobs: load average 3.2-3.7).
+# Measured with a scratch sweep that exported each candidate (model.export) and took the median of 20
+# (encoder) / 40 (reranker) InferenceSession.run calls; `python bench/bench_encoder_onnx.py` and
+# `python bench/bench_rerank.py` measure the registered variants the same way.
+# Encoder + SCC per frame, 2 threads, the first TUM fr1/xyz frame:
+#     embed_dims (32, 64, 128, 256), heads (2, 2, 4, 4), layers (1, 1, 3, 1), mlp 4, head_dim 32:
+#         33-73 ms, 2.12 M encoder parameters; the level-1 context-cluster block and reducer 0 lead
+#     heads (1, 1, 2, 2), layers (1, 1, 1, 1), mlp 2, head_dim 16 (this CPU_ENCODER):  18.4-20.2 ms
+# Fast CSCC, one query x N=20 candidates (C = heads * head_dim):
+#     paper (8 x 32, K=500, hidden 128):                               68 ms (1 thread), 86 ms (2)
+#     4 x 16, K=128, hidden 32:  8.0 ms;   4 x 16, K=64: 4.5-8.7 ms;   2 x 16, K=64: 2.2-2.7 ms
+#     2 x 32, K=64, hidden 32 (CPU_RERANKER):                          2.4-3.4 ms (1 thread), 2.6-2.9 (2)
+# TopK over heads x 10 000 logits per candidate is ~40 % of the reranker's time, so heads drive it.
 CPU_ENCODER = EncoderConfig(
     embed_dims=(32, 64, 128, 256),
-    heads=(2, 2, 4, 4),
-    layers=(1, 1, 3, 1),
-    mlp_ratios=(4, 4, 4, 4),
+    heads=(1, 1, 2, 2),
+    layers=(1, 1, 1, 1),
+    mlp_ratios=(2, 2, 2, 2),
+    head_dim=16,
     reducer_neighbours=(16, 16, None, None),
+)
+CPU_RERANKER = RerankerConfig(
+    dense_dim=CPU_ENCODER.tap_dim, heads=2, head_dim=32, max_matches=64, cscc_hidden=32, score_hidden=32
 )
 
 TEST_ENCODER = EncoderConfig(
@@ -94,7 +112,7 @@ def _reranker(encoder: EncoderConfig, **kwargs: object) -> RerankerConfig:
 
 
 def _variants() -> dict[str, ModelConfig]:
-    cpu = ModelConfig("cpu", CPU_ENCODER, _reranker(CPU_ENCODER))
+    cpu = ModelConfig("cpu", CPU_ENCODER, CPU_RERANKER)
     return {
         "paper": ModelConfig("paper", PAPER_ENCODER, _reranker(PAPER_ENCODER)),
         "cpu": cpu,
