@@ -24,6 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from model.geometry.frame import Intrinsics
+
 
 @dataclass(frozen=True)
 class FrameInput:
@@ -49,9 +51,18 @@ class FrameInput:
 
 @dataclass(frozen=True, eq=False)
 class DecodedPoints:
-    """A client's cloud after decoding: xyz [N x 3] float32 metres (camera frame), rgb [N x 3] float32 in
-    [0, 1] or None, normals [N x 3] float32 or None."""
+    """A client's cloud after decoding (the point-cloud counterpart of `RGBDFrame`).
 
+    xyz [N x 3] float32 metres (camera frame); rgb [N x 3] float32 in [0, 1] or None;
+    normals [N x 3] float32 or None; pose [4 x 4] float64 camera->map or None;
+    image_size (width, height) of the sensor.
+    """
+
+    frame_id: str
     xyz: np.ndarray
     rgb: np.ndarray | None
     normals: np.ndarray | None
+    intrinsics: Intrinsics
+    image_size: tuple[int, int]
+    pose: np.ndarray | None = None
+    timestamp: float | None = None

@@ -1,0 +1,502 @@
+"""The recognizer: the transport-neutral core both REST and gRPC call (synchronous, thread-safe).
+
+    ingest:   decode -> preprocess (model.geometry) -> embed (ONNX) -> validate record -> one store commit
+    localize: decode -> preprocess -> embed -> search (FAISS, top_n) -> rerank top_n in one CSCC batch
+              (ONNX) -> pose of the best candidate (model.geometry.registration) -> decision
+
+Built once at start-up with `Recognizer.open(settings)` (never at import). Maps are opened on first use
+and kept open; each has one writer at a time (the store's lock) and any number of concurrent readers.
+Nothing a bad request sends changes stored data: every frame of an ingest batch is decoded, embedded
+and validated against the map's record schema before the one commit of the valid ones, and a rejected
+frame is reported per frame.
+
+Decision: a query is LOCALIZED when its best match's score reaches `Settings.localize_threshold`
+(CSCC score in (0, 1)) or, with rerank=false, `Settings.global_threshold` (cosine in [-1, 1]); when a
+pose is estimated, it must also pass the pose rejection of `service.pose_step`.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from index import FrameRecord, Map, MapConfig, MapStore, OpenOptions, StoreError
+from index import Intrinsics as RecordIntrinsics
+from index.records import normalize_record
+from model.geometry.errors import GeometryError, TooLittleGeometryError
+from model.geometry.frame import RGBDFrame
+from model.geometry.preprocess import NetworkInput, preprocess_frame, preprocess_points
+from service.decode import DecodeLimits, decode_frame
+from service.errors import FailedPrecondition, InvalidInput, ServiceError, TooLarge, Unavailable
+from service.frames import DecodedPoints, FrameInput
+from service.metrics import ServiceMetrics
+from service.results import (
+    LOCALIZED,
+    NOT_LOCALIZED,
+    FrameMeta,
+    IngestOutcome,
+    IngestResult,
+    LocalizeResult,
+    MapSummary,
+    Match,
+)
+from service.runtime import Embedding, ModelLoadError, ModelRuntime, RuntimeConfig, RuntimeInputError
+from service.settings import Settings
+from service.store_errors import service_error
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class RecognizerConfig:
+    """The recognizer's knobs (taken from `Settings` by `Recognizer.open`)."""
+
+    top_n: int = 20
+    top_k: int = 5
+    max_top_n: int = 200
+    localize_threshold: float = 0.5
+    global_threshold: float = 0.8
+    max_frames_per_request: int = 64
+    limits: DecodeLimits = DecodeLimits()
+
+    @classmethod
+    def from_settings(cls, settings: Settings) -> RecognizerConfig:
+        """The recognizer part of the service settings."""
+        return cls(
+            top_n=settings.top_n,
+            top_k=settings.top_k,
+            max_top_n=settings.max_top_n,
+            localize_threshold=settings.localize_threshold,
+            global_threshold=settings.global_threshold,
+            max_frames_per_request=settings.max_frames_per_request,
+            limits=DecodeLimits(max_image_pixels=settings.max_image_pixels, max_points=settings.max_points),
+        )
+
+
+class _Stopwatch:
+    """Milliseconds per named stage, accumulated."""
+
+    def __init__(self) -> None:
+        self.ms: dict[str, float] = {}
+        self._start = time.perf_counter()
+
+    @contextmanager
+    def stage(self, name: str) -> Iterator[None]:
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.ms[name] = self.ms.get(name, 0.0) + (time.perf_counter() - start) * 1000.0
+
+    def total(self) -> dict[str, float]:
+        out = {k: round(v, 3) for k, v in self.ms.items()}
+        out["total"] = round((time.perf_counter() - self._start) * 1000.0, 3)
+        return out
+
+
+@contextmanager
+def _store_errors() -> Iterator[None]:
+    try:
+        yield
+    except StoreError as exc:
+        raise service_error(exc) from exc
+
+
+def _pose16(pose: np.ndarray) -> tuple[float, ...]:
+    return tuple(float(v) for v in np.asarray(pose, dtype=np.float64).reshape(16))
+
+
+class Recognizer:
+    """See the module docstring. Construct with `Recognizer.open(settings)`."""
+
+    def __init__(
+        self,
+        runtime: ModelRuntime,
+        store: MapStore,
+        config: RecognizerConfig,
+        metrics: ServiceMetrics | None = None,
+        pose_step: object | None = None,
+    ) -> None:
+        self.runtime = runtime
+        self.store = store
+        self.config = config
+        self.metrics = metrics or ServiceMetrics()
+        self.pose_step = pose_step
+        self.fingerprint: str = runtime.fingerprint
+        self._maps: dict[str, Map] = {}
+        self._lock = threading.Lock()
+        self._dims = self._model_dims()
+
+    @classmethod
+    def open(cls, settings: Settings, metrics: ServiceMetrics | None = None) -> Recognizer:
+        """Load the model and open the store and every map in it (so /readyz means "ready to serve")."""
+        model_dir = Path(settings.model_dir)
+        if not model_dir.is_dir():
+            raise ModelLoadError(
+                f"model folder {model_dir} not found; pass --model-dir (or PLACEREC_MODEL_DIR) pointing at "
+                "a folder written by `placerec export`"
+            )
+        runtime = ModelRuntime.from_dir(model_dir, RuntimeConfig(intra_op_threads=settings.intra_op_threads))
+        store = MapStore(settings.store, options=OpenOptions(verify=settings.verify))  # type: ignore[arg-type]
+        recognizer = cls(runtime, store, RecognizerConfig.from_settings(settings), metrics)
+        for name in store.list_maps():
+            try:
+                recognizer._map(name)
+            except ServiceError as exc:  # a corrupt map must not keep the others from being served
+                log.error("map %r not served: %s", name, exc)
+        return recognizer
+
+    def _model_dims(self) -> tuple[int, int, int]:
+        """(descriptor_dim, num_centres, centre_dim) of the model; warms the ONNX sessions up on the way,
+        so the first client request does not pay for session initialisation."""
+        rng = np.random.default_rng(0)
+        # The inside of a 2 m box seen from its centre: enough distinct geometry for any preprocessing.
+        face = rng.uniform(-1.0, 1.0, size=(6, 2000, 3))
+        for axis in range(3):
+            face[2 * axis, :, axis] = -1.0
+            face[2 * axis + 1, :, axis] = 1.0
+        xyz = (face.reshape(-1, 3) + np.array([0.0, 0.0, 2.5])).astype(np.float32)
+        embedding = self.runtime.embed(preprocess_points(xyz, None, self.runtime.preprocess_config))
+        self.runtime.rerank(embedding.centres, embedding.centres[None])
+        return self.runtime.descriptor_dim, self.runtime.num_centres, self.runtime.centre_dim
+
+    # maps ----------------------------------------------------------------------------------------
+    def _map(self, map_id: str) -> Map:
+        with self._lock:
+            m = self._maps.get(map_id)
+            if m is not None:
+                return m
+            with _store_errors():
+                m = self.store.open_map(map_id)
+            self._maps[map_id] = m
+        self.metrics.set_map_size(map_id, m.frame_count)
+        return m
+
+    def _serving_map(self, map_id: str) -> Map:
+        """The map, refusing one encoded by another model (its descriptors mean nothing to ours)."""
+        m = self._map(map_id)
+        if m.config.model_fingerprint != self.fingerprint:
+            raise FailedPrecondition(
+                f"map {map_id!r} was encoded by model {m.config.model_fingerprint!r}, the service runs "
+                f"{self.fingerprint!r}; re-ingest it with this model",
+                "map_id",
+            )
+        return m
+
+    def _summary(self, map_id: str) -> MapSummary:
+        with _store_errors():
+            info = self.store.describe(map_id)
+        return MapSummary(
+            map_id=map_id,
+            frame_count=info.frame_count,
+            version=info.version,
+            model_fingerprint=info.model_fingerprint,
+            size_bytes=info.size_bytes,
+            created_at=info.created_at,
+            compatible=info.model_fingerprint == self.fingerprint,
+        )
+
+    def create_map(self, map_id: str) -> MapSummary:
+        """Create an empty map for this model. Raises InvalidInput (name), AlreadyExists."""
+        descriptor_dim, num_centres, centre_dim = self._dims
+        config = MapConfig(
+            model_fingerprint=self.fingerprint,
+            descriptor_dim=descriptor_dim,
+            num_centres=num_centres,
+            centre_dim=centre_dim,
+            max_points=max(self.runtime.preprocess_config.num_points, 1),
+        )
+        with _store_errors():
+            self.store.create_map(map_id, config)
+        self._map(map_id)
+        return self._summary(map_id)
+
+    def list_maps(self) -> list[MapSummary]:
+        """Every map of the store, sorted by name."""
+        out = []
+        for name in self.store.list_maps():
+            try:
+                out.append(self._summary(name))
+            except ServiceError:  # deleted between listing and reading, or corrupt: not listed
+                continue
+        return out
+
+    def describe_map(self, map_id: str) -> MapSummary:
+        """Frame count, version, model fingerprint of a map. Raises NotFound."""
+        return self._summary(map_id)
+
+    def delete_map(self, map_id: str) -> None:
+        """Delete a map and every version of it. Raises NotFound."""
+        with self._lock:
+            m = self._maps.pop(map_id, None)
+        if m is not None:
+            m.close()
+        with _store_errors():
+            self.store.delete_map(map_id)
+        self.metrics.set_map_size(map_id, None)
+
+    def export_map(self, map_id: str, path: Path | str) -> Path:
+        """Write the map's current version to one portable file."""
+        m = self._map(map_id)
+        with _store_errors():
+            return m.export(path)
+
+    def import_map(self, path: Path | str, map_id: str) -> MapSummary:
+        """Create `map_id` from an export file; refuses (and removes) one encoded by another model."""
+        if not Path(path).is_file():
+            raise InvalidInput(f"export file {path} not found", "path")
+        with _store_errors():
+            info = self.store.import_map(path, map_id)
+        if info.model_fingerprint != self.fingerprint:
+            with _store_errors():
+                self.store.delete_map(map_id)
+            raise FailedPrecondition(
+                f"the export was encoded by model {info.model_fingerprint!r}, the service runs "
+                f"{self.fingerprint!r}",
+                "model_fingerprint",
+            )
+        self._map(map_id)
+        return self._summary(map_id)
+
+    def close(self) -> None:
+        """Close every open map (writes index caches that are behind)."""
+        with self._lock:
+            maps, self._maps = list(self._maps.values()), {}
+        for m in maps:
+            m.close()
+
+    # frames --------------------------------------------------------------------------------------
+    def _network_input(self, decoded: RGBDFrame | DecodedPoints) -> NetworkInput:
+        cfg = self.runtime.preprocess_config
+        field = "points.xyz" if isinstance(decoded, DecodedPoints) else "depth"
+        try:
+            if isinstance(decoded, DecodedPoints):
+                return preprocess_points(decoded.xyz, decoded.rgb, cfg)
+            return preprocess_frame(decoded, cfg)
+        except TooLittleGeometryError as exc:
+            raise InvalidInput(f"{field}: {exc}", field) from exc
+        except GeometryError as exc:
+            raise InvalidInput(f"{field}: {exc}", field) from exc
+
+    def _embed(self, net: NetworkInput) -> Embedding:
+        try:
+            return self.runtime.embed(net)
+        except RuntimeInputError as exc:
+            raise InvalidInput(str(exc), "frame") from exc
+
+    def _record(self, decoded: RGBDFrame | DecodedPoints, net: NetworkInput, emb: Embedding) -> FrameRecord:
+        if isinstance(decoded, DecodedPoints):
+            width, height = decoded.image_size
+        else:
+            height, width = decoded.shape
+        k = decoded.intrinsics
+        assert decoded.pose is not None  # decode_frame(need_pose=True) guarantees it
+        return FrameRecord(
+            frame_id=decoded.frame_id,
+            pose=decoded.pose,
+            intrinsics=RecordIntrinsics(k.fx, k.fy, k.cx, k.cy, int(width), int(height)),
+            model_fingerprint=self.fingerprint,
+            descriptor=emb.descriptor,
+            centres=emb.centres,
+            centre_xyz=emb.centre_xyz,
+            points=net.points,
+            timestamp=decoded.timestamp,
+        )
+
+    def _embed_many(self, nets: list[NetworkInput]) -> list[Embedding | ServiceError]:
+        """Embed frames in batches; a batch the runtime refuses is redone frame by frame to find the culprit."""
+        if not nets:
+            return []
+        try:
+            return list(self.runtime.embed_batch(nets))
+        except RuntimeInputError:
+            out: list[Embedding | ServiceError] = []
+            for net in nets:
+                try:
+                    out.append(self._embed(net))
+                except ServiceError as exc:
+                    out.append(exc)
+            return out
+
+    def ingest(self, map_id: str, frames: list[FrameInput]) -> IngestResult:
+        """Add frames to a map in one commit; each frame is stored or rejected with the reason.
+
+        A frame id already in the map is replaced. Raises NotFound (map), FailedPrecondition (another
+        model's map), TooLarge (more frames than allowed) for the request as a whole.
+        """
+        if len(frames) > self.config.max_frames_per_request:
+            raise TooLarge(
+                f"{len(frames)} frames in one request, the limit is {self.config.max_frames_per_request}",
+                "frames",
+            )
+        m = self._serving_map(map_id)
+        watch = _Stopwatch()
+        outcomes: list[IngestOutcome | None] = [None] * len(frames)
+        pending: list[tuple[int, RGBDFrame | DecodedPoints, NetworkInput]] = []
+        seen: set[str] = set()
+        for i, frame in enumerate(frames):
+            try:
+                with watch.stage("decode"):
+                    decoded = decode_frame(frame, self.config.limits, need_pose=True)
+                if decoded.frame_id in seen:
+                    raise InvalidInput(
+                        f"frame_id {decoded.frame_id!r} appears twice in this request", "frame_id"
+                    )
+                seen.add(decoded.frame_id)
+                with watch.stage("preprocess"):
+                    net = self._network_input(decoded)
+            except ServiceError as exc:
+                outcomes[i] = IngestOutcome(frame.frame_id, False, exc.message, exc.field)
+                continue
+            pending.append((i, decoded, net))
+        with watch.stage("embed"):
+            embeddings = self._embed_many([net for _, _, net in pending])
+        records: list[FrameRecord] = []
+        slots: list[int] = []
+        for (i, decoded, net), emb in zip(pending, embeddings, strict=True):
+            try:
+                if isinstance(emb, ServiceError):
+                    raise emb
+                try:
+                    record = normalize_record(self._record(decoded, net, emb), m.config, m.name)
+                except StoreError as exc:
+                    raise service_error(exc) from exc
+            except ServiceError as exc:
+                outcomes[i] = IngestOutcome(decoded.frame_id, False, exc.message, exc.field)
+                continue
+            records.append(record)
+            slots.append(i)
+        with watch.stage("store"), _store_errors():
+            version = m.add_frames(records)
+        for slot, record in zip(slots, records, strict=True):
+            outcomes[slot] = IngestOutcome(record.frame_id, True)
+        done = [o for o in outcomes if o is not None]
+        timing = watch.total()
+        self.metrics.observe_stages("ingest", timing)
+        self.metrics.frames_ingested.labels("stored").inc(len(records))
+        self.metrics.frames_ingested.labels("rejected").inc(len(done) - len(records))
+        self.metrics.set_map_size(map_id, m.frame_count)
+        return IngestResult(outcomes=done, map_version=version, timing_ms=timing)
+
+    def get_frame(self, map_id: str, frame_id: str) -> FrameMeta:
+        """The stored record of a frame (pose, intrinsics, timestamp, fingerprint). Raises NotFound."""
+        m = self._map(map_id)
+        with _store_errors():
+            view = m.snapshot()
+            record = view.get_frame(frame_id)
+        k = record.intrinsics
+        return FrameMeta(
+            frame_id=record.frame_id,
+            pose=_pose16(record.pose),
+            intrinsics={"fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy, "width": k.width, "height": k.height},
+            timestamp=record.timestamp,
+            model_fingerprint=record.model_fingerprint,
+            map_version=view.version,
+            num_points=int(record.points.shape[0]),
+        )
+
+    def delete_frame(self, map_id: str, frame_id: str) -> int:
+        """Delete one frame; returns the new map version. Raises NotFound."""
+        m = self._map(map_id)
+        with _store_errors():
+            version = m.delete_frames([frame_id])
+        self.metrics.set_map_size(map_id, m.frame_count)
+        return version
+
+    # queries -------------------------------------------------------------------------------------
+    def localize(
+        self,
+        map_id: str,
+        query: FrameInput,
+        top_n: int | None = None,
+        top_k: int | None = None,
+        rerank: bool = True,
+        return_pose: bool = True,
+    ) -> LocalizeResult:
+        """Rank the map's frames by how well they match the query frame (see the module docstring)."""
+        top_n = self.config.top_n if top_n is None else int(top_n)
+        top_k = self.config.top_k if top_k is None else int(top_k)
+        if not 1 <= top_n <= self.config.max_top_n:
+            raise InvalidInput(f"top_n must be in 1..{self.config.max_top_n}, got {top_n}", "top_n")
+        if not 1 <= top_k <= top_n:
+            raise InvalidInput(f"top_k must be in 1..top_n ({top_n}), got {top_k}", "top_k")
+        m = self._serving_map(map_id)
+        watch = _Stopwatch()
+        with watch.stage("decode"):
+            decoded = decode_frame(query, self.config.limits)
+        with watch.stage("preprocess"):
+            net = self._network_input(decoded)
+        with watch.stage("embed"):
+            emb = self._embed(net)
+        view = m.snapshot()
+        with watch.stage("search"), _store_errors():
+            hits = (
+                view.search(np.asarray(emb.descriptor, dtype=np.float32), top_n) if view.frame_count else []
+            )
+        ids = [h.frame_id for h in hits]
+        global_scores = np.array([h.score for h in hits], dtype=np.float64)
+        scores = global_scores
+        candidate_xyz = None
+        with watch.stage("rerank"):
+            if rerank and ids:
+                with _store_errors():
+                    centres = view.fetch_centres(ids)
+                scores = np.asarray(
+                    self.runtime.rerank(np.asarray(emb.centres), centres.centres.astype(np.float32)),
+                    dtype=np.float64,
+                )
+                candidate_xyz = centres.centre_xyz
+        order = np.argsort(-scores, kind="stable")[:top_k]
+        with _store_errors():
+            records = view.get_frames([ids[i] for i in order]) if len(order) else []
+        matches = [
+            Match(ids[i], float(scores[i]), float(global_scores[i]), _pose16(r.pose))
+            for i, r in zip(order, records, strict=True)
+        ]
+        threshold = self.config.localize_threshold if rerank else self.config.global_threshold
+        localized = bool(matches) and matches[0].score >= threshold
+        pose = None
+        if return_pose and matches and self.pose_step is not None:
+            with watch.stage("pose"):
+                best = int(order[0])
+                pose = self.pose_step.estimate(
+                    net=net,
+                    query_centres=np.asarray(emb.centres),
+                    query_centre_xyz=np.asarray(emb.centre_xyz),
+                    candidate=records[0],
+                    candidate_centre_xyz=None if candidate_xyz is None else candidate_xyz[best],
+                )
+            localized = localized and pose.accepted
+        status = LOCALIZED if localized else NOT_LOCALIZED
+        timing = watch.total()
+        self.metrics.observe_stages("localize", timing)
+        self.metrics.localize_status.labels(status).inc()
+        return LocalizeResult(
+            status=status,
+            matches=matches,
+            map_version=view.version,
+            timing_ms=timing,
+            pose=None if pose is None else pose.pose,
+            pose_confidence=None if pose is None else pose.confidence,
+            inliers=None if pose is None else pose.inliers,
+            pose_candidate=None if pose is None else matches[0].frame_id,
+        )
+
+    # health --------------------------------------------------------------------------------------
+    def check_ready(self) -> dict[str, object]:
+        """What /readyz reports: the model fingerprint and the open maps. Raises Unavailable if closed."""
+        with self._lock:
+            names = sorted(self._maps)
+        if self.runtime is None:
+            raise Unavailable("the model is not loaded")
+        return {"model_fingerprint": self.fingerprint, "maps": names}
+
+
+RecognizerFactory = Callable[[Settings], Recognizer]

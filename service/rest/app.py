@@ -1,0 +1,84 @@
+"""The FastAPI app factory: `create_app(recognizer, settings)`.
+
+With a recognizer given (``placerec serve`` builds one and shares it with gRPC) the app serves it;
+with None, the app builds one in its lifespan (on a worker thread, so /healthz answers meanwhile and
+/readyz says 503 until it is ready) and closes it at shutdown. Nothing is loaded at import time.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+import anyio
+from fastapi import FastAPI
+
+from service.auth import ApiKeys
+from service.metrics import ServiceMetrics
+from service.recognizer import Recognizer
+from service.rest.access import AccessMiddleware
+from service.rest.body_limit import BodyLimitMiddleware
+from service.rest.context import RestContext
+from service.rest.problems import install_problem_handlers
+from service.rest.routes_frames import router as frames_router
+from service.rest.routes_localize import router as localize_router
+from service.rest.routes_maps import router as maps_router
+from service.rest.routes_ops import router as ops_router
+from service.settings import Settings
+
+log = logging.getLogger(__name__)
+
+DESCRIPTION = """RGB-D place recognition and relocalization (CSCPR).
+
+Poses are 4x4 camera->map transforms (16 numbers, row-major), metres, OpenCV camera axes
+(x right, y down, z forward). Scores are higher-is-better. Errors are RFC 9457
+`application/problem+json` naming the field at fault. Send `Authorization: Bearer KEY` when the
+server has API keys; `X-Request-ID` is echoed (or generated) and appears in the server log.
+"""
+
+
+def create_app(recognizer: Recognizer | None, settings: Settings) -> FastAPI:
+    """The REST app over `recognizer` (or one it opens at start-up from `settings`)."""
+    metrics = recognizer.metrics if recognizer is not None else ServiceMetrics()
+    ctx = RestContext(
+        settings=settings,
+        keys=ApiKeys.load(settings.api_keys, settings.api_key_file),
+        metrics=metrics,
+        limiter=anyio.CapacityLimiter(settings.worker_threads),
+        recognizer=recognizer,
+    )
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        if ctx.recognizer is None:
+            try:
+                ctx.recognizer = await anyio.to_thread.run_sync(lambda: Recognizer.open(settings, metrics))
+                ctx.owns_recognizer = True
+            except Exception as exc:  # reported by /readyz; the process keeps answering /healthz
+                ctx.startup_error = f"the service could not start: {exc}"
+                log.exception("recognizer failed to open")
+        try:
+            yield
+        finally:
+            if ctx.owns_recognizer and ctx.recognizer is not None:
+                await anyio.to_thread.run_sync(ctx.recognizer.close)
+
+    from importlib.metadata import version
+
+    app = FastAPI(
+        title="placerec",
+        version=version("placerec"),
+        description=DESCRIPTION,
+        lifespan=lifespan,
+    )
+    app.state.ctx = ctx
+    install_problem_handlers(app)
+    app.include_router(ops_router)
+    app.include_router(maps_router)
+    app.include_router(frames_router)
+    app.include_router(localize_router)
+    # Last added runs first: the access middleware sees (and ids) every response, the 413s included.
+    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
+    app.add_middleware(AccessMiddleware, metrics=metrics)
+    return app

@@ -1,0 +1,188 @@
+"""Request and response bodies of the REST API (pydantic; they are the OpenAPI schema at /docs).
+
+Binary data travel as standard base64 strings. Poses are 16 numbers, row-major 4x4 camera->map,
+metres, OpenCV camera axes (x right, y down, z forward). Scores are higher-is-better.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+# Non-finite floats (JSON NaN / Infinity, which Python's parser accepts) are refused at the schema.
+_STRICT = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+Pose16 = list[float]
+
+
+class IntrinsicsIn(BaseModel):
+    """Pinhole intrinsics of the depth image, pixels."""
+
+    model_config = _STRICT
+    fx: float = Field(gt=0, description="Focal length x, pixels (> 0).")
+    fy: float = Field(gt=0, description="Focal length y, pixels (> 0).")
+    cx: float = Field(description="Principal point x, pixels.")
+    cy: float = Field(description="Principal point y, pixels.")
+
+
+class PointsIn(BaseModel):
+    """A camera-frame point cloud instead of images."""
+
+    model_config = _STRICT
+    xyz: str = Field(description="base64 of float32 little-endian N x 3, metres, camera frame (OpenCV axes).")
+    rgb: str | None = Field(None, description="base64 of uint8 N x 3 (0-255) or float32 N x 3 in [0, 1].")
+    normals: str | None = Field(
+        None, description="base64 of float32 N x 3 unit normals (validated; the service recomputes normals)."
+    )
+    width: int | None = Field(None, gt=0, lt=2**31, description="Sensor image width (default 2 cx + 1).")
+    height: int | None = Field(None, gt=0, lt=2**31, description="Sensor image height (default 2 cy + 1).")
+
+
+class FrameFields(BaseModel):
+    """The fields of one RGB-D frame (images or points)."""
+
+    model_config = _STRICT
+    color: str | None = Field(None, description="base64 JPEG or PNG colour image (optional).")
+    depth: str | None = Field(None, description="base64 16-bit single-channel PNG depth image.")
+    depth_scale: float = Field(1000.0, gt=0, description="Depth units per metre (TUM 5000, most 1000).")
+    intrinsics: IntrinsicsIn
+    timestamp: float | None = Field(None, description="Capture time, seconds (any epoch).")
+    points: PointsIn | None = Field(None, description="A point cloud instead of color + depth.")
+
+
+class FrameIn(FrameFields):
+    """One frame to add to a map (a pose is required)."""
+
+    frame_id: str | None = Field(
+        None, min_length=1, max_length=256, description="The frame's id in the map (default: generated)."
+    )
+    pose: Pose16 = Field(min_length=16, max_length=16, description="Row-major 4x4 camera->map, metres.")
+
+
+class IngestRequest(BaseModel):
+    """Frames to add to a map in one commit."""
+
+    model_config = _STRICT
+    frames: list[FrameIn] = Field(min_length=1, description="The frames (at most max_frames_per_request).")
+
+
+class LocalizeRequest(FrameFields):
+    """A query frame and how to answer it."""
+
+    top_n: int | None = Field(
+        None, ge=1, le=10_000, description="Retrieval candidates reranked (default 20)."
+    )
+    top_k: int | None = Field(None, ge=1, le=10_000, description="Matches returned (default 5, <= top_n).")
+    rerank: bool = Field(True, description="Rerank the candidates with CSCC (else: global order).")
+    return_pose: bool = Field(True, description="Estimate the query camera's pose in the map.")
+
+
+class CreateMapRequest(BaseModel):
+    """A new, empty map."""
+
+    model_config = _STRICT
+    map_id: str = Field(min_length=1, max_length=64, description="Lower-case letters, digits, `_ . -`.")
+
+
+class MapOut(BaseModel):
+    """A map."""
+
+    map_id: str
+    frame_count: int
+    version: int
+    model_fingerprint: str
+    size_bytes: int
+    created_at: float
+    compatible: bool = Field(description="False when another model encoded the map (it is not served).")
+
+
+class MapList(BaseModel):
+    """The maps the caller may read."""
+
+    maps: list[MapOut]
+
+
+class FrameOutcome(BaseModel):
+    """What happened to one frame of an ingest request."""
+
+    index: int = Field(description="Position of the frame in the request.")
+    frame_id: str | None
+    stored: bool
+    error: str | None = None
+    field: str | None = Field(None, description="The frame's field at fault, e.g. `depth`, `pose`.")
+
+
+class IngestOut(BaseModel):
+    """The outcome of an ingest request, per frame."""
+
+    map_version: int
+    stored: int
+    rejected: int
+    frames: list[FrameOutcome]
+    timing_ms: dict[str, float]
+
+
+class FrameIntrinsicsOut(BaseModel):
+    """Stored intrinsics and image size."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+
+
+class FrameOut(BaseModel):
+    """A stored frame's record (descriptors and points left out)."""
+
+    frame_id: str
+    pose: Pose16
+    intrinsics: FrameIntrinsicsOut
+    timestamp: float | None
+    model_fingerprint: str
+    map_version: int
+    num_points: int
+
+
+class DeletedOut(BaseModel):
+    """The map version after a deletion."""
+
+    map_version: int
+
+
+class MatchOut(BaseModel):
+    """A matching database frame."""
+
+    frame_id: str
+    score: float = Field(description="CSCC rerank score in (0, 1) (the global score when rerank=false).")
+    global_score: float = Field(description="Cosine similarity of the global descriptors, [-1, 1].")
+    pose: Pose16 = Field(description="The matched frame's stored camera->map pose.")
+
+
+class LocalizeOut(BaseModel):
+    """The answer to a query (NOT_LOCALIZED is an answer, not an error)."""
+
+    status: Literal["LOCALIZED", "NOT_LOCALIZED"]
+    matches: list[MatchOut]
+    pose: Pose16 | None = Field(None, description="Estimated query camera->map pose, when available.")
+    pose_confidence: float | None = None
+    inliers: int | None = None
+    map_version: int
+    timing_ms: dict[str, float] = Field(
+        description="Milliseconds per stage: decode, preprocess, embed, search, rerank, pose, total."
+    )
+
+
+class Problem(BaseModel):
+    """An RFC 9457 problem detail (media type application/problem+json)."""
+
+    type: str
+    title: str
+    status: int
+    detail: str
+    instance: str | None = None
+    field: str | None = Field(None, description="The request field at fault, when there is one.")
+    request_id: str | None = None
+    errors: list[dict] | None = Field(None, description="Per-field (validation) or per-frame details.")

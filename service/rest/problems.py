@@ -1,0 +1,144 @@
+"""RFC 9457 problem details for every error the REST app returns (application/problem+json).
+
+Service errors carry their own status and field; FastAPI's request validation errors become 422 with
+the failing fields; unknown routes, wrong methods and other HTTP errors keep their status; anything
+unexpected becomes a 500 problem (logged with the request id), never an HTML or plain-text page.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from service.errors import ServiceError
+from service.rest.request_id import current_request_id
+
+log = logging.getLogger(__name__)
+
+PROBLEM_MEDIA_TYPE = "application/problem+json"
+_TYPE_PREFIX = "urn:placerec:problem:"
+_HTTP_TITLES = {
+    400: "Bad request",
+    401: "Unauthenticated",
+    403: "Permission denied",
+    404: "Not found",
+    405: "Method not allowed",
+    406: "Not acceptable",
+    409: "Conflict",
+    411: "Length required",
+    413: "Request too large",
+    415: "Unsupported media type",
+    422: "Invalid input",
+    500: "Internal error",
+    503: "Service unavailable",
+}
+
+
+def problem_response(
+    status: int,
+    detail: str,
+    *,
+    title: str | None = None,
+    slug: str | None = None,
+    field: str | None = None,
+    instance: str | None = None,
+    errors: list[dict[str, Any]] | None = None,
+    headers: dict[str, str] | None = None,
+) -> JSONResponse:
+    """A problem+json response."""
+    body: dict[str, Any] = {
+        "type": _TYPE_PREFIX + slug if slug else "about:blank",
+        "title": title or _HTTP_TITLES.get(status, "Error"),
+        "status": status,
+        "detail": detail,
+    }
+    if instance:
+        body["instance"] = instance
+    if field:
+        body["field"] = field
+    request_id = current_request_id()
+    if request_id:
+        body["request_id"] = request_id
+    if errors is not None:
+        body["errors"] = errors
+    return JSONResponse(body, status_code=status, media_type=PROBLEM_MEDIA_TYPE, headers=headers)
+
+
+def service_problem(exc: ServiceError, instance: str | None = None, **extra: Any) -> JSONResponse:
+    """The problem response of a service error."""
+    headers = {"WWW-Authenticate": "Bearer"} if exc.http_status == 401 else None
+    return problem_response(
+        exc.http_status,
+        exc.message,
+        title=exc.title,
+        slug=exc.type_slug,
+        field=exc.field,
+        instance=instance,
+        headers=headers,
+        **extra,
+    )
+
+
+def _field_of(loc: tuple[Any, ...] | list[Any]) -> str:
+    """("body", "frames", 0, "pose") -> "frames[0].pose"."""
+    parts = list(loc)
+    if parts and parts[0] in ("body", "path", "query", "header"):
+        parts = parts[1:]
+    out = ""
+    for part in parts:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out or "body"
+
+
+def install_problem_handlers(app: FastAPI) -> None:
+    """Register the handlers that turn every error into problem+json."""
+
+    @app.exception_handler(ServiceError)
+    async def _service(request: Request, exc: ServiceError) -> JSONResponse:
+        return service_problem(exc, instance=request.url.path)
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
+        errors = [
+            {"field": _field_of(e.get("loc", ())), "message": e.get("msg", ""), "type": e.get("type", "")}
+            for e in exc.errors()
+        ]
+        first = errors[0] if errors else {"field": "body", "message": "invalid request"}
+        detail = "; ".join(f"{e['field']}: {e['message']}" for e in errors[:5])
+        return problem_response(
+            422,
+            detail or "invalid request",
+            slug="invalid-input",
+            field=first["field"],
+            instance=request.url.path,
+            errors=errors,
+        )
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        detail = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
+        field = getattr(exc, "field", None)
+        slug = getattr(exc, "slug", None)
+        return problem_response(
+            exc.status_code,
+            detail,
+            slug=slug,
+            field=field,
+            instance=request.url.path,
+            headers=getattr(exc, "headers", None),
+        )
+
+    @app.exception_handler(Exception)
+    async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
+        log.exception("unexpected error on %s %s", request.method, request.url.path)
+        return problem_response(
+            500,
+            "internal error; the request id is in the server log",
+            slug="internal",
+            instance=request.url.path,
+        )

@@ -1,0 +1,70 @@
+"""Frames: POST /v1/maps/{map_id}/frames, GET/DELETE /v1/maps/{map_id}/frames/{frame_id}."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Request
+
+from service.errors import InvalidInput, TooLarge
+from service.rest.context import Ctx, authorize
+from service.rest.convert import frame_input, frame_out, ingest_out
+from service.rest.models import DeletedOut, FrameOut, IngestOut, IngestRequest
+from service.rest.models import FrameOutcome as FrameOutcomeOut
+from service.rest.problems import problem_response
+from service.rest.responses import ERRORS
+
+router = APIRouter(prefix="/v1/maps/{map_id}/frames", tags=["frames"])
+
+
+@router.post("", response_model=IngestOut, name="ingest_frames", responses=ERRORS)
+async def ingest_frames(map_id: str, body: IngestRequest, request: Request, ctx: Ctx):
+    """Add frames (images or points, each with a pose) to a map in one commit.
+
+    Each frame is stored or rejected with the reason and the field at fault; valid frames are stored
+    even when others are rejected. When no frame could be stored, the answer is a 422 problem whose
+    `errors` list every frame's reason. A frame id already in the map is replaced.
+    """
+    authorize(request, map_id, "write")
+    recognizer = ctx.require_recognizer()
+    limit = ctx.settings.max_frames_per_request
+    if len(body.frames) > limit:
+        raise TooLarge(f"{len(body.frames)} frames in one request, the limit is {limit}", "frames")
+    frames = []
+    slots = []
+    rejected: dict[int, FrameOutcomeOut] = {}
+    for index, item in enumerate(body.frames):
+        try:
+            frames.append(frame_input(item))
+            slots.append(index)
+        except InvalidInput as exc:
+            rejected[index] = FrameOutcomeOut(
+                index=index, frame_id=item.frame_id, stored=False, error=exc.message, field=exc.field
+            )
+    result = await ctx.call(recognizer.ingest, map_id, frames)
+    out = ingest_out(result, rejected)
+    if out.stored == 0:
+        errors = [o.model_dump() for o in out.frames]
+        first = next((o for o in out.frames if not o.stored), None)
+        detail = f"no frame stored; frame {first.index}: {first.error}" if first else "no frame stored"
+        return problem_response(
+            422,
+            detail,
+            slug="invalid-input",
+            field=f"frames[{first.index}].{first.field}" if first and first.field else "frames",
+            instance=request.url.path,
+            errors=errors,
+        )
+    return out
+
+
+@router.get("/{frame_id}", response_model=FrameOut, name="get_frame", responses=ERRORS)
+async def get_frame(map_id: str, frame_id: str, request: Request, ctx: Ctx) -> FrameOut:
+    """A stored frame's pose, intrinsics, timestamp and model fingerprint."""
+    authorize(request, map_id, "read")
+    return frame_out(await ctx.call(ctx.require_recognizer().get_frame, map_id, frame_id))
+
+
+@router.delete("/{frame_id}", response_model=DeletedOut, name="delete_frame", responses=ERRORS)
+async def delete_frame(map_id: str, frame_id: str, request: Request, ctx: Ctx) -> DeletedOut:
+    """Delete one frame; returns the new map version."""
+    authorize(request, map_id, "write")
+    return DeletedOut(map_version=await ctx.call(ctx.require_recognizer().delete_frame, map_id, frame_id))
