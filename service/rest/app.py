@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import AsyncIterator
+from concurrent.futures import Executor
 from contextlib import asynccontextmanager
 
 import anyio
@@ -38,8 +39,14 @@ server has API keys; `X-Request-ID` is echoed (or generated) and appears in the 
 """
 
 
-def create_app(recognizer: Recognizer | None, settings: Settings) -> FastAPI:
-    """The REST app over `recognizer` (or one it opens at start-up from `settings`)."""
+def create_app(
+    recognizer: Recognizer | None, settings: Settings, *, executor: Executor | None = None
+) -> FastAPI:
+    """The REST app over `recognizer` (or one it opens at start-up from `settings`).
+
+    `executor` runs the recognizer's synchronous calls (pass the pool the gRPC server uses, so both
+    transports share `settings.worker_threads` threads); None uses anyio's threads, bounded likewise.
+    """
     metrics = recognizer.metrics if recognizer is not None else ServiceMetrics()
     ctx = RestContext(
         settings=settings,
@@ -47,6 +54,7 @@ def create_app(recognizer: Recognizer | None, settings: Settings) -> FastAPI:
         metrics=metrics,
         limiter=anyio.CapacityLimiter(settings.worker_threads),
         recognizer=recognizer,
+        executor=executor,
     )
 
     @asynccontextmanager

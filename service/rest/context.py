@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import asyncio
+import contextvars
 from collections.abc import Callable
+from concurrent.futures import Executor
 from dataclasses import dataclass, field
 from typing import Annotated, Any, TypeVar
 
@@ -29,6 +32,7 @@ class RestContext:
     recognizer: Recognizer | None = None
     owns_recognizer: bool = False
     startup_error: str | None = field(default=None)
+    executor: Executor | None = None
 
     def require_recognizer(self) -> Recognizer:
         """The recognizer, or Unavailable while it is still loading (or failed to load)."""
@@ -37,8 +41,13 @@ class RestContext:
         return self.recognizer
 
     async def call(self, fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
-        """Run a synchronous recognizer call on the worker threads (bounded by `worker_threads`)."""
-        return await anyio.to_thread.run_sync(lambda: fn(*args, **kwargs), limiter=self.limiter)
+        """Run a synchronous recognizer call on the worker threads: the `executor` shared with gRPC when
+        there is one, else anyio's threads bounded by `worker_threads`. The request id travels along."""
+        if self.executor is None:
+            return await anyio.to_thread.run_sync(lambda: fn(*args, **kwargs), limiter=self.limiter)
+        context = contextvars.copy_context()
+        loop = asyncio.get_running_loop()
+        return await loop.run_in_executor(self.executor, lambda: context.run(fn, *args, **kwargs))
 
 
 def get_ctx(request: Request) -> RestContext:
