@@ -20,14 +20,18 @@ class Intrinsics(_message.Message):
     def __init__(self, fx: _Optional[float] = ..., fy: _Optional[float] = ..., cx: _Optional[float] = ..., cy: _Optional[float] = ...) -> None: ...
 
 class Points(_message.Message):
-    __slots__ = ("xyz", "rgb", "normals")
+    __slots__ = ("xyz", "rgb", "normals", "image_width", "image_height")
     XYZ_FIELD_NUMBER: _ClassVar[int]
     RGB_FIELD_NUMBER: _ClassVar[int]
     NORMALS_FIELD_NUMBER: _ClassVar[int]
+    IMAGE_WIDTH_FIELD_NUMBER: _ClassVar[int]
+    IMAGE_HEIGHT_FIELD_NUMBER: _ClassVar[int]
     xyz: bytes
     rgb: bytes
     normals: bytes
-    def __init__(self, xyz: _Optional[bytes] = ..., rgb: _Optional[bytes] = ..., normals: _Optional[bytes] = ...) -> None: ...
+    image_width: int
+    image_height: int
+    def __init__(self, xyz: _Optional[bytes] = ..., rgb: _Optional[bytes] = ..., normals: _Optional[bytes] = ..., image_width: _Optional[int] = ..., image_height: _Optional[int] = ...) -> None: ...
 
 class Frame(_message.Message):
     __slots__ = ("frame_id", "color", "depth", "depth_scale", "intrinsics", "pose", "timestamp", "points")
@@ -50,22 +54,22 @@ class Frame(_message.Message):
     def __init__(self, frame_id: _Optional[str] = ..., color: _Optional[bytes] = ..., depth: _Optional[bytes] = ..., depth_scale: _Optional[float] = ..., intrinsics: _Optional[_Union[Intrinsics, _Mapping]] = ..., pose: _Optional[_Iterable[float]] = ..., timestamp: _Optional[float] = ..., points: _Optional[_Union[Points, _Mapping]] = ...) -> None: ...
 
 class MapInfo(_message.Message):
-    __slots__ = ("map_id", "frame_count", "version", "model_fingerprint", "size_bytes", "num_versions", "created_at")
+    __slots__ = ("map_id", "frame_count", "version", "model_fingerprint", "size_bytes", "created_at", "compatible")
     MAP_ID_FIELD_NUMBER: _ClassVar[int]
     FRAME_COUNT_FIELD_NUMBER: _ClassVar[int]
     VERSION_FIELD_NUMBER: _ClassVar[int]
     MODEL_FINGERPRINT_FIELD_NUMBER: _ClassVar[int]
     SIZE_BYTES_FIELD_NUMBER: _ClassVar[int]
-    NUM_VERSIONS_FIELD_NUMBER: _ClassVar[int]
     CREATED_AT_FIELD_NUMBER: _ClassVar[int]
+    COMPATIBLE_FIELD_NUMBER: _ClassVar[int]
     map_id: str
     frame_count: int
     version: int
     model_fingerprint: str
     size_bytes: int
-    num_versions: int
     created_at: float
-    def __init__(self, map_id: _Optional[str] = ..., frame_count: _Optional[int] = ..., version: _Optional[int] = ..., model_fingerprint: _Optional[str] = ..., size_bytes: _Optional[int] = ..., num_versions: _Optional[int] = ..., created_at: _Optional[float] = ...) -> None: ...
+    compatible: bool
+    def __init__(self, map_id: _Optional[str] = ..., frame_count: _Optional[int] = ..., version: _Optional[int] = ..., model_fingerprint: _Optional[str] = ..., size_bytes: _Optional[int] = ..., created_at: _Optional[float] = ..., compatible: _Optional[bool] = ...) -> None: ...
 
 class CreateMapRequest(_message.Message):
     __slots__ = ("map_id",)
@@ -110,30 +114,41 @@ class IngestFramesRequest(_message.Message):
     def __init__(self, map_id: _Optional[str] = ..., frames: _Optional[_Iterable[_Union[Frame, _Mapping]]] = ...) -> None: ...
 
 class FrameOutcome(_message.Message):
-    __slots__ = ("frame_id", "stored", "error", "field")
+    __slots__ = ("frame_id", "stored", "error", "field", "index")
     FRAME_ID_FIELD_NUMBER: _ClassVar[int]
     STORED_FIELD_NUMBER: _ClassVar[int]
     ERROR_FIELD_NUMBER: _ClassVar[int]
     FIELD_FIELD_NUMBER: _ClassVar[int]
+    INDEX_FIELD_NUMBER: _ClassVar[int]
     frame_id: str
     stored: bool
     error: str
     field: str
-    def __init__(self, frame_id: _Optional[str] = ..., stored: _Optional[bool] = ..., error: _Optional[str] = ..., field: _Optional[str] = ...) -> None: ...
+    index: int
+    def __init__(self, frame_id: _Optional[str] = ..., stored: _Optional[bool] = ..., error: _Optional[str] = ..., field: _Optional[str] = ..., index: _Optional[int] = ...) -> None: ...
 
 class IngestFramesResponse(_message.Message):
-    __slots__ = ("map_id", "outcomes", "stored_count", "rejected_count", "map_version")
+    __slots__ = ("map_id", "outcomes", "stored_count", "rejected_count", "map_version", "timing_ms")
+    class TimingMsEntry(_message.Message):
+        __slots__ = ("key", "value")
+        KEY_FIELD_NUMBER: _ClassVar[int]
+        VALUE_FIELD_NUMBER: _ClassVar[int]
+        key: str
+        value: float
+        def __init__(self, key: _Optional[str] = ..., value: _Optional[float] = ...) -> None: ...
     MAP_ID_FIELD_NUMBER: _ClassVar[int]
     OUTCOMES_FIELD_NUMBER: _ClassVar[int]
     STORED_COUNT_FIELD_NUMBER: _ClassVar[int]
     REJECTED_COUNT_FIELD_NUMBER: _ClassVar[int]
     MAP_VERSION_FIELD_NUMBER: _ClassVar[int]
+    TIMING_MS_FIELD_NUMBER: _ClassVar[int]
     map_id: str
     outcomes: _containers.RepeatedCompositeFieldContainer[FrameOutcome]
     stored_count: int
     rejected_count: int
     map_version: int
-    def __init__(self, map_id: _Optional[str] = ..., outcomes: _Optional[_Iterable[_Union[FrameOutcome, _Mapping]]] = ..., stored_count: _Optional[int] = ..., rejected_count: _Optional[int] = ..., map_version: _Optional[int] = ...) -> None: ...
+    timing_ms: _containers.ScalarMap[str, float]
+    def __init__(self, map_id: _Optional[str] = ..., outcomes: _Optional[_Iterable[_Union[FrameOutcome, _Mapping]]] = ..., stored_count: _Optional[int] = ..., rejected_count: _Optional[int] = ..., map_version: _Optional[int] = ..., timing_ms: _Optional[_Mapping[str, float]] = ...) -> None: ...
 
 class GetFrameRequest(_message.Message):
     __slots__ = ("map_id", "frame_id")
@@ -144,20 +159,28 @@ class GetFrameRequest(_message.Message):
     def __init__(self, map_id: _Optional[str] = ..., frame_id: _Optional[str] = ...) -> None: ...
 
 class FrameInfo(_message.Message):
-    __slots__ = ("map_id", "frame_id", "pose", "intrinsics", "timestamp", "model_fingerprint")
+    __slots__ = ("map_id", "frame_id", "pose", "intrinsics", "image_width", "image_height", "timestamp", "model_fingerprint", "num_points", "map_version")
     MAP_ID_FIELD_NUMBER: _ClassVar[int]
     FRAME_ID_FIELD_NUMBER: _ClassVar[int]
     POSE_FIELD_NUMBER: _ClassVar[int]
     INTRINSICS_FIELD_NUMBER: _ClassVar[int]
+    IMAGE_WIDTH_FIELD_NUMBER: _ClassVar[int]
+    IMAGE_HEIGHT_FIELD_NUMBER: _ClassVar[int]
     TIMESTAMP_FIELD_NUMBER: _ClassVar[int]
     MODEL_FINGERPRINT_FIELD_NUMBER: _ClassVar[int]
+    NUM_POINTS_FIELD_NUMBER: _ClassVar[int]
+    MAP_VERSION_FIELD_NUMBER: _ClassVar[int]
     map_id: str
     frame_id: str
     pose: _containers.RepeatedScalarFieldContainer[float]
     intrinsics: Intrinsics
+    image_width: int
+    image_height: int
     timestamp: float
     model_fingerprint: str
-    def __init__(self, map_id: _Optional[str] = ..., frame_id: _Optional[str] = ..., pose: _Optional[_Iterable[float]] = ..., intrinsics: _Optional[_Union[Intrinsics, _Mapping]] = ..., timestamp: _Optional[float] = ..., model_fingerprint: _Optional[str] = ...) -> None: ...
+    num_points: int
+    map_version: int
+    def __init__(self, map_id: _Optional[str] = ..., frame_id: _Optional[str] = ..., pose: _Optional[_Iterable[float]] = ..., intrinsics: _Optional[_Union[Intrinsics, _Mapping]] = ..., image_width: _Optional[int] = ..., image_height: _Optional[int] = ..., timestamp: _Optional[float] = ..., model_fingerprint: _Optional[str] = ..., num_points: _Optional[int] = ..., map_version: _Optional[int] = ...) -> None: ...
 
 class DeleteFrameRequest(_message.Message):
     __slots__ = ("map_id", "frame_id")
@@ -208,7 +231,7 @@ class Match(_message.Message):
     def __init__(self, frame_id: _Optional[str] = ..., score: _Optional[float] = ..., global_score: _Optional[float] = ..., pose: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class LocalizeResponse(_message.Message):
-    __slots__ = ("status", "matches", "pose", "pose_confidence", "inliers", "map_version", "timing_ms", "request_id")
+    __slots__ = ("status", "matches", "pose", "pose_confidence", "inliers", "map_version", "timing_ms", "request_id", "pose_candidate")
     class Status(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
         __slots__ = ()
         STATUS_UNSPECIFIED: _ClassVar[LocalizeResponse.Status]
@@ -232,6 +255,7 @@ class LocalizeResponse(_message.Message):
     MAP_VERSION_FIELD_NUMBER: _ClassVar[int]
     TIMING_MS_FIELD_NUMBER: _ClassVar[int]
     REQUEST_ID_FIELD_NUMBER: _ClassVar[int]
+    POSE_CANDIDATE_FIELD_NUMBER: _ClassVar[int]
     status: LocalizeResponse.Status
     matches: _containers.RepeatedCompositeFieldContainer[Match]
     pose: _containers.RepeatedScalarFieldContainer[float]
@@ -240,7 +264,8 @@ class LocalizeResponse(_message.Message):
     map_version: int
     timing_ms: _containers.ScalarMap[str, float]
     request_id: str
-    def __init__(self, status: _Optional[_Union[LocalizeResponse.Status, str]] = ..., matches: _Optional[_Iterable[_Union[Match, _Mapping]]] = ..., pose: _Optional[_Iterable[float]] = ..., pose_confidence: _Optional[float] = ..., inliers: _Optional[int] = ..., map_version: _Optional[int] = ..., timing_ms: _Optional[_Mapping[str, float]] = ..., request_id: _Optional[str] = ...) -> None: ...
+    pose_candidate: str
+    def __init__(self, status: _Optional[_Union[LocalizeResponse.Status, str]] = ..., matches: _Optional[_Iterable[_Union[Match, _Mapping]]] = ..., pose: _Optional[_Iterable[float]] = ..., pose_confidence: _Optional[float] = ..., inliers: _Optional[int] = ..., map_version: _Optional[int] = ..., timing_ms: _Optional[_Mapping[str, float]] = ..., request_id: _Optional[str] = ..., pose_candidate: _Optional[str] = ...) -> None: ...
 
 class ItemError(_message.Message):
     __slots__ = ("code", "message", "field")
