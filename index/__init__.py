@@ -1,12 +1,32 @@
 """placerec.index: the map store (frame records) and the FAISS index derived from it.
 
     store = MapStore(Path("maps"))
-    store.create_map("office", MapConfig(model_fingerprint=fp))
-    with store.open_map("office") as m:
-        v = m.add_frames(records)                 # durable once it returns
-        hits = m.search(descriptor, top_n=20)     # [(frame_id, score)], inner products, best first
-        centres = m.fetch_centres([h.frame_id for h in hits])
+    store.create_map("office", MapConfig(model_fingerprint=fp))   # -> MapInfo
+    with store.open_map("office") as m:                           # Map; close() on exit
+        v = m.add_frames(records)                 # list[FrameRecord] -> version, durable once it returns
+        hits = m.search(descriptor, top_n=20)     # [SearchHit(frame_id, score)], inner products, best first
+        ids = [h.frame_id for h in hits]
+        c = m.fetch_centres(ids)                  # Centres: .centres [N x C x Dc] f16, .centre_xyz [N x C x 3]
+        g = m.fetch_geometry(ids[:1])             # Geometry: .poses [N x 4 x 4], .intrinsics, .points
 
+Public API (names stable; see each docstring):
+  MapStore(root, options=OpenOptions())  create_map(name, MapConfig) -> MapInfo; list_maps() -> [name];
+      describe(name) -> MapInfo (frame_count, version, model_fingerprint, size_bytes, ...);
+      open_map(name, options=None) -> Map; delete_map(name); import_map(path, name) -> MapInfo
+  Map     reads: search, fetch_centres, fetch_geometry, get_frame(s), frame_ids, `in`, version,
+          frame_count, snapshot() -> MapView (several reads of one version), at_version(v) -> MapView,
+          versions() -> [VersionInfo], refresh() (see other processes' commits)
+          writes (one writer per map, across processes): add_frames (idempotent by frame id: a re-sent
+          id replaces the frame), delete_frames, rollback(v), compact(); export(path) -> one file
+          checks: verify() -> VerifyReport; open_report: OpenReport (what the open verified, index source)
+  MapView the same reads, pinned to one acknowledged version (search + fetch see the same frames)
+  FrameRecord, Intrinsics   what is stored per frame (shapes in FrameRecord's docstring)
+  MapConfig (shapes, model fingerprint, IndexConfig), OpenOptions (verify mode, threads, caches)
+  Errors: StoreError and its subclasses below; CorruptMapError means the map refuses to serve.
+
+Names are validated (`MAP_NAME_PATTERN`: lower-case ASCII letters, digits, `_.-`, starting with a letter or digit,
+<= 64 characters).
+Scores are inner products of L2-normalised descriptors (cosine similarity), higher is better.
 See `index.store` for the on-disk layout and `index.map` for the write protocol.
 """
 
@@ -26,16 +46,19 @@ from index.errors import (
     VersionNotFound,
 )
 from index.map import Map, VerifyReport, VersionInfo
+from index.names import MAP_NAME_PATTERN
 from index.records import FrameRecord, Intrinsics
 from index.store import MapInfo, MapStore
-from index.view import Centres, MapView, OpenReport, SearchHit
+from index.view import Centres, Geometry, MapView, OpenReport, SearchHit
 
 __all__ = [
+    "MAP_NAME_PATTERN",
     "Centres",
     "CorruptExportError",
     "CorruptMapError",
     "FrameNotFound",
     "FrameRecord",
+    "Geometry",
     "IndexConfig",
     "Intrinsics",
     "InvalidMapName",

@@ -1,10 +1,10 @@
-"""Whole-file checksums (BLAKE2b-256) of the files a map version consists of.
+"""Whole-file checksums (SHA-256) of the files a map version consists of.
 
 Lance never rewrites a file once written (new versions add files), so one checksum per file, taken
 when the version is committed, stays valid for the map's life; verifying a version means hashing the
 files it references and comparing. hashlib releases the GIL on large buffers, so files are hashed in
-parallel threads where there are cores for it (on the 2-vCPU development VM two threads were no faster
-than one: ~0.45 GiB/s from the page cache, i.e. ~2.2 s to open a 1 GiB map with full verification).
+parallel threads where there are cores for it. SHA-256 rather than BLAKE2b: CPUs with the SHA
+extensions (the development VM has them) hash it ~2.5x faster (~1.4 GiB/s against ~0.55 GiB/s).
 """
 
 from __future__ import annotations
@@ -15,13 +15,13 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
-ALGORITHM = "blake2b-256"
+ALGORITHM = "sha256"
 _CHUNK = 1 << 20
 
 
 @dataclass(frozen=True)
 class FileSum:
-    """Size and BLAKE2b-256 (hex) of one file."""
+    """Size and SHA-256 (hex) of one file."""
 
     size: int
     digest: str
@@ -40,13 +40,13 @@ class FileSum:
 
 
 def hash_bytes(data: bytes | memoryview) -> str:
-    """BLAKE2b-256 hex of a buffer."""
-    return hashlib.blake2b(data, digest_size=32).hexdigest()
+    """SHA-256 hex of a buffer."""
+    return hashlib.sha256(data).hexdigest()
 
 
 def hash_file(path: Path, *, fsync: bool = False) -> FileSum:
     """Checksum of a file; with `fsync`, also make its contents durable (same descriptor, one pass)."""
-    h = hashlib.blake2b(digest_size=32)
+    h = hashlib.sha256()
     size = 0
     fd = os.open(path, os.O_RDONLY)
     try:

@@ -127,8 +127,12 @@ class OpenOptions:
     # catches a stale cache up from the records, so a rare rewrite only costs open time. 0 = every commit.
     index_cache_min_changes: int = 1024
     index_cache_fraction: float = 0.1
-    # Readers may write the cache too (atomically); off for read-only deployments.
+    # Readers may write the caches too (index: atomically; centres slab: per row); off for read-only
+    # deployments.
     write_index_cache: bool = True
+    # Serve `fetch_centres` from the centres slab (`index.centres_cache`): ~0.1 ms + digest checks for
+    # 20 frames instead of a ~3 ms Lance take, for ~52 KB per frame more on disk at CSCPR's shapes.
+    centres_slab: bool = True
     # Seconds to wait for the map's writer lock before raising `MapBusy`.
     lock_timeout_s: float = 30.0
 

@@ -1,15 +1,16 @@
 """Per-row digests: what lets every read check exactly the bytes it read.
 
 File checksums (`index.checksums`) prove a whole file is as written, but hashing a data file costs its
-full size while a query reads 20 rows of it. So each row also carries four 128-bit BLAKE2b digests,
-one per group of columns that is read together:
+full size while a query reads 20 rows of it. So each row also carries four 128-bit digests (SHA-256
+truncated to 16 bytes; SHA-256 because CPUs with the SHA extensions hash it ~2.5x faster than BLAKE2b,
+which matters on the query path: 20 rows of centres are ~1 MB), one per group of columns read together:
 
   ident       key, frame_id                       read at every open (the id mapping)
   descriptor  key, descriptor                      read when the FAISS index is built or caught up
   centres     key, centres, centre_xyz             read by `fetch_centres` (the query hot path)
   record      key, frame_id, pose, intrinsics, timestamp, fingerprint, points   read by `get_frame`
 
-Each digest is personalised with its group name and includes the row's key, so a digest copied from
+Each digest starts with its group's domain tag and includes the row's key, so a digest copied from
 another row or group never verifies. Variable-length fields are length-prefixed so concatenations are
 unambiguous. Arrays are hashed in little-endian byte order, the same on every machine.
 """
@@ -23,21 +24,34 @@ import numpy as np
 
 DIGEST_SIZE = 16
 
-_PERSON = {
-    "ident": b"placerec-ident",
-    "descriptor": b"placerec-desc",
+# Fixed-length (16-byte) domain tags, so no group's input is a prefix of another's.
+_DOMAIN = {
+    "ident": b"placerec-ident\x00\x00",
+    "descriptor": b"placerec-desc\x00\x00\x00",
     "centres": b"placerec-centres",
-    "record": b"placerec-record",
+    "record": b"placerec-record\x00",
 }
 
 
-def _hasher(group: str, key: int) -> hashlib._Hash:
-    h = hashlib.blake2b(digest_size=DIGEST_SIZE, person=_PERSON[group])
-    h.update(struct.pack("<q", int(key)))
-    return h
+class _Truncated:
+    """A SHA-256 whose digest is its first `DIGEST_SIZE` bytes."""
+
+    def __init__(self, group: str, key: int) -> None:
+        self._h = hashlib.sha256(_DOMAIN[group])
+        self._h.update(struct.pack("<q", int(key)))
+
+    def update(self, data: bytes | memoryview) -> None:
+        self._h.update(data)
+
+    def digest(self) -> bytes:
+        return self._h.digest()[:DIGEST_SIZE]
 
 
-def _text(h: hashlib._Hash, text: str) -> None:
+def _hasher(group: str, key: int) -> _Truncated:
+    return _Truncated(group, key)
+
+
+def _text(h: _Truncated, text: str) -> None:
     data = text.encode("utf-8")
     h.update(struct.pack("<I", len(data)))
     h.update(data)

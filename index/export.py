@@ -3,7 +3,7 @@
 Format (`.plmap`), little-endian:
     magic "PLRC-MAP-EXPORT1" (16 bytes) | u64 header length | header JSON
     | Arrow IPC stream of the records (the full schema, digests included)
-    | BLAKE2b-256 of everything before (32 bytes)
+    | SHA-256 of everything before (32 bytes)
 The header holds the map config, the source map's name and version and the frame count. The trailing
 digest covers every byte, so any flipped byte anywhere is detected; the import checks it in a first
 pass before parsing anything, then checks every row's digests while writing the new map. Arrow IPC is a
@@ -49,7 +49,7 @@ class _HashingWriter:
 
     def __init__(self, f: BinaryIO) -> None:
         self._f = f
-        self.hash = hashlib.blake2b(digest_size=_DIGEST_LEN)
+        self.hash = hashlib.sha256()
         self.closed = False
 
     def write(self, data: bytes) -> int:
@@ -106,7 +106,7 @@ def _verify_digest(path: Path, name: str) -> int:
     size = path.stat().st_size
     if size < len(MAGIC) + 8 + _DIGEST_LEN:
         raise CorruptExportError(name, "file is too short to be an export", str(path))
-    h = hashlib.blake2b(digest_size=_DIGEST_LEN)
+    h = hashlib.sha256()
     body_len = size - _DIGEST_LEN
     with open(path, "rb") as f:
         left = body_len

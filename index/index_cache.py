@@ -1,7 +1,7 @@
 """The persisted FAISS index: a checksummed cache next to the records, keyed by map version.
 
 File `index/v<version>-<kind>.faiss`:
-    magic "PLRCFAISS\\x01" | u32 header length | header JSON | FAISS bytes | BLAKE2b-256 of all before
+    magic "PLRCFAISS\\x01" | u32 header length | header JSON | FAISS bytes | SHA-256 of all before
 The header names the map (its uuid, so a cache never crosses to a re-created map of the same name),
 the version and the checksum of that version's Lance manifest (so "keyed by version" means by content,
 not just by number), the kind and the dimension.

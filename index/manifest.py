@@ -6,11 +6,11 @@ Lance version newer than `head` is what a writer left when it died between Lance
 and it is ignored by readers and rolled back by the next writer.
 
 The manifest holds the map config, the acknowledged versions (with the path of each one's Lance
-manifest), the next FAISS key, and the size + BLAKE2b-256 of every file those versions consist of.
+manifest), the next FAISS key, and the size + SHA-256 of every file those versions consist of.
 Since Lance files are immutable, verifying a version is: this file's own checksum -> the version's
 Lance manifest -> the data and deletion files it references.
 
-Format: one header line `placerec-manifest 1 blake2b-256 <hex>\n`, then canonical JSON; the digest
+Format: one header line `placerec-manifest 1 sha256 <hex>\n`, then canonical JSON; the digest
 covers the JSON bytes exactly, so any flipped byte (header, digest or body) fails the check. It is
 replaced atomically (temp file, fsync, rename, fsync folder) by the single writer of the map.
 """

@@ -30,6 +30,7 @@ import lance
 import numpy as np
 import pyarrow as pa
 
+from index.centres_cache import SLAB_NAME, CentresSlab
 from index.checksums import FileSum, hash_file
 from index.config import MapConfig, OpenOptions
 from index.durability import fsync_dir, parallel_io, remove_stale_tmp
@@ -40,9 +41,20 @@ from index.locks import LockGone, exclusive_lock
 from index.manifest import MANIFEST_NAME, Manifest, VersionEntry, load_manifest, save_manifest
 from index.names import validate_frame_id
 from index.records import FrameRecord, normalize_batch
-from index.schema import bad_rows, records_to_table
+from index.schema import CENTRES_COLUMNS, bad_rows, fixed_to_numpy, records_to_table
 from index.verify import RECORDS_DIR, VerifiedFiles, lance_manifest_paths, list_files, verify_all
-from index.view import Centres, MapView, OpenReport, RowMap, SearchHit, ViewContext, build_view, cache_header
+from index.view import (
+    Centres,
+    Geometry,
+    MapView,
+    OpenReport,
+    RowMap,
+    SearchHit,
+    ViewContext,
+    build_view,
+    cache_header,
+    column_bytes,
+)
 
 log = logging.getLogger(__name__)
 
@@ -97,6 +109,9 @@ class Map:
             index_config=options.index or manifest.config.index,
             options=options,
             verified=VerifiedFiles(),
+            slab=CentresSlab(map_dir / CACHE_DIR / SLAB_NAME, manifest.config, options.write_index_cache)
+            if options.centres_slab
+            else None,
         )
         self._write_mutex = threading.Lock()
         self._cache_mutex = threading.Lock()
@@ -145,6 +160,10 @@ class Map:
     def fetch_centres(self, frame_ids: list[str]) -> Centres:
         """Centres [N x C x Dc] float16 and coordinates [N x C x 3] of `frame_ids`, in one read."""
         return self._live().fetch_centres(frame_ids)
+
+    def fetch_geometry(self, frame_ids: list[str]) -> Geometry:
+        """Poses, intrinsics and points of `frame_ids` for pose refinement, in one read."""
+        return self._live().fetch_geometry(frame_ids)
 
     def get_frame(self, frame_id: str) -> FrameRecord:
         """The full stored record of one frame."""
@@ -220,10 +239,21 @@ class Map:
                     return np.stack([vectors[int(k)] for k in wanted])
                 return None
 
-            rows = None if replaces else view.rows.appended(keys, [r.frame_id for r in batch])
-            return self._commit(
+            rows = (
+                None
+                if replaces
+                else view.rows.appended(
+                    keys, [r.frame_id for r in batch], column_bytes(table, "centres_digest")
+                )
+            )
+            version = self._commit(
                 manifest, "add", tag, write, next_key=int(keys[-1]) + 1, written=table, known=known, rows=rows
             )
+            if self._ctx.slab is not None:  # after the acknowledgement: the slab only holds acknowledged keys
+                self._ctx.slab.write(
+                    keys, np.stack([r.centres for r in batch]), np.stack([r.centre_xyz for r in batch])
+                )
+            return version
 
     def delete_frames(
         self, frame_ids: Sequence[str], *, missing_ok: bool = False, tag: str | None = None
@@ -298,9 +328,12 @@ class Map:
                 )
                 return target
 
-            return self._commit(
+            version = self._commit(
                 manifest, "compact", tag, write, next_key=manifest.next_key, check_all_rows=True
             )
+            if self._ctx.slab is not None:  # drop the slab rows of deleted and replaced frames
+                self._ctx.slab.rebuild(_centre_rows(self._view))
+            return version
 
     def export(self, path: Path | str) -> Path:
         """Write the current version to one portable, checksummed file (see `index.export`)."""
@@ -329,6 +362,8 @@ class Map:
         with contextlib.suppress(MapNotFound, OSError):
             self._maybe_persist_index(force=True)
         self._closed = True
+        if self._ctx.slab is not None:
+            self._ctx.slab.close()
 
     def __enter__(self) -> Map:
         return self
@@ -507,6 +542,22 @@ class Map:
             if view is self._view:
                 self._unpersisted = 0
             return path
+
+
+def _centre_rows(view: MapView) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """(keys, features, xyz) of every row of `view`, in batches, digest-checked (for a slab rebuild)."""
+    cfg = view.config
+    with lance_errors(view.name, "scan the centres"):
+        for batch in view.dataset.to_batches(columns=CENTRES_COLUMNS, batch_size=256):
+            table = pa.Table.from_batches([batch])
+            bad = bad_rows(table, "centres", cfg)
+            if bad:
+                raise CorruptMapError(view.name, f"centres digest mismatch for keys {bad[:5]}", RECORDS_DIR)
+            yield (
+                table.column("key").to_numpy(),
+                fixed_to_numpy(table, "centres", np.float16, (cfg.num_centres, cfg.centre_dim)),
+                fixed_to_numpy(table, "centre_xyz", np.float32, (cfg.num_centres, 3)),
+            )
 
 
 def _check_all_rows(view: MapView) -> int:

@@ -18,6 +18,8 @@ by any Arrow tool (Ray Data, DuckDB, pandas) without our code; points are a list
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
@@ -35,6 +37,22 @@ from index.records import POINT_CHANNELS, FrameRecord, Intrinsics
 IDENT_COLUMNS = ["key", "frame_id", "ident_digest"]
 DESCRIPTOR_COLUMNS = ["key", "descriptor", "descriptor_digest"]
 CENTRES_COLUMNS = ["key", "centres", "centre_xyz", "centres_digest"]
+# What pose refinement reads, and exactly what the "record" digest covers.
+GEOMETRY_COLUMNS = [
+    "key",
+    "frame_id",
+    "timestamp",
+    "model_fingerprint",
+    "pose",
+    "fx",
+    "fy",
+    "cx",
+    "cy",
+    "width",
+    "height",
+    "points",
+    "record_digest",
+]
 
 
 def arrow_schema(config: MapConfig) -> pa.Schema:
@@ -171,51 +189,69 @@ def points_of(table: pa.Table) -> list[np.ndarray]:
     return [flat[bounds[i] : bounds[i + 1]] for i in range(len(lengths))]
 
 
-def table_to_records(table: pa.Table, config: MapConfig) -> list[FrameRecord]:
-    """Rows of a full-schema table as `FrameRecord`s (arrays read-only)."""
-    n = table.num_rows
+@dataclass(frozen=True)
+class GeometryColumns:
+    """The "record"-digest columns of N rows: poses [N x 4 x 4] float64, points [P_i x 9] float16 each."""
+
+    frame_ids: list[str]
+    timestamps: list[float | None]
+    fingerprints: list[str]
+    poses: np.ndarray
+    intrinsics: list[Intrinsics]
+    points: list[np.ndarray]
+
+
+def geometry_of(table: pa.Table) -> GeometryColumns:
+    """The `GEOMETRY_COLUMNS` of a table (arrays read-only)."""
     pose = fixed_to_numpy(table, "pose", np.float64, (4, 4))
-    desc = fixed_to_numpy(table, "descriptor", np.float32, (config.descriptor_dim,))
-    centres = fixed_to_numpy(table, "centres", np.float16, (config.num_centres, config.centre_dim))
-    xyz = fixed_to_numpy(table, "centre_xyz", np.float32, (config.num_centres, 3))
+    pose.setflags(write=False)
     points = points_of(table)
+    for a in points:
+        a.setflags(write=False)
     cols = {
         name: _column(table, name).to_pylist()
         for name in ("frame_id", "timestamp", "model_fingerprint", "fx", "fy", "cx", "cy", "width", "height")
     }
-    out = []
-    for i in range(n):
-        arrays = [pose[i], desc[i], centres[i], xyz[i], points[i]]
-        for a in arrays:
-            a.setflags(write=False)
-        out.append(
-            FrameRecord(
-                frame_id=cols["frame_id"][i],
-                pose=arrays[0],
-                intrinsics=Intrinsics(
-                    cols["fx"][i],
-                    cols["fy"][i],
-                    cols["cx"][i],
-                    cols["cy"][i],
-                    cols["width"][i],
-                    cols["height"][i],
-                ),
-                model_fingerprint=cols["model_fingerprint"][i],
-                descriptor=arrays[1],
-                centres=arrays[2],
-                centre_xyz=arrays[3],
-                points=arrays[4],
-                timestamp=cols["timestamp"][i],
-            )
+    intrinsics = [
+        Intrinsics(fx, fy, cx, cy, w, h)
+        for fx, fy, cx, cy, w, h in zip(
+            cols["fx"], cols["fy"], cols["cx"], cols["cy"], cols["width"], cols["height"], strict=True
         )
-    return out
+    ]
+    return GeometryColumns(
+        cols["frame_id"], cols["timestamp"], cols["model_fingerprint"], pose, intrinsics, points
+    )
+
+
+def table_to_records(table: pa.Table, config: MapConfig) -> list[FrameRecord]:
+    """Rows of a full-schema table as `FrameRecord`s (arrays read-only)."""
+    geo = geometry_of(table)
+    desc = fixed_to_numpy(table, "descriptor", np.float32, (config.descriptor_dim,))
+    centres = fixed_to_numpy(table, "centres", np.float16, (config.num_centres, config.centre_dim))
+    xyz = fixed_to_numpy(table, "centre_xyz", np.float32, (config.num_centres, 3))
+    for a in (desc, centres, xyz):
+        a.setflags(write=False)
+    return [
+        FrameRecord(
+            frame_id=geo.frame_ids[i],
+            pose=geo.poses[i],
+            intrinsics=geo.intrinsics[i],
+            model_fingerprint=geo.fingerprints[i],
+            descriptor=desc[i],
+            centres=centres[i],
+            centre_xyz=xyz[i],
+            points=geo.points[i],
+            timestamp=geo.timestamps[i],
+        )
+        for i in range(table.num_rows)
+    ]
 
 
 def bad_rows(table: pa.Table, group: str, config: MapConfig) -> list[int]:
     """Keys of the rows of `table` whose `group` digest (see `index.digests`) does not verify.
 
-    `table` must hold the group's columns (`IDENT_COLUMNS`, `DESCRIPTOR_COLUMNS`, `CENTRES_COLUMNS`, or
-    every column for "record").
+    `table` must hold the group's columns (`IDENT_COLUMNS`, `DESCRIPTOR_COLUMNS`, `CENTRES_COLUMNS`,
+    `GEOMETRY_COLUMNS`).
     """
     keys = _column(table, "key").to_numpy(zero_copy_only=False)
     if group == "ident":
@@ -232,26 +268,19 @@ def bad_rows(table: pa.Table, group: str, config: MapConfig) -> list[int]:
         stored = digests_of(table, "centres_digest")
         computed = [centres_digest(k, c, x) for k, c, x in zip(keys, centres, xyz, strict=True)]
     elif group == "record":
-        records = table_to_records(table, config)
+        geo = geometry_of(table)
         stored = digests_of(table, "record_digest")
         computed = [
             record_digest(
                 k,
-                r.frame_id,
-                r.timestamp,
-                r.model_fingerprint,
-                r.pose,
-                (
-                    r.intrinsics.fx,
-                    r.intrinsics.fy,
-                    r.intrinsics.cx,
-                    r.intrinsics.cy,
-                    r.intrinsics.width,
-                    r.intrinsics.height,
-                ),
-                r.points,
+                geo.frame_ids[i],
+                geo.timestamps[i],
+                geo.fingerprints[i],
+                geo.poses[i],
+                (intr.fx, intr.fy, intr.cx, intr.cy, intr.width, intr.height),
+                geo.points[i],
             )
-            for k, r in zip(keys, records, strict=True)
+            for i, (k, intr) in enumerate(zip(keys, geo.intrinsics, strict=True))
         ]
     else:
         raise ValueError(f"unknown digest group {group!r}")

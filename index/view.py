@@ -19,19 +19,23 @@ import lance
 import numpy as np
 import pyarrow as pa
 
+from index.centres_cache import CentresSlab
 from index.config import IndexConfig, MapConfig, OpenOptions
+from index.digests import DIGEST_SIZE
 from index.errors import CorruptMapError, FrameNotFound, InvalidRecord
 from index.faiss_index import VectorIndex, choose_kind
 from index.index_cache import CacheHeader, CacheInvalid, list_caches, read_cache
 from index.lance_errors import lance_errors
 from index.manifest import Manifest, VersionEntry
-from index.records import FrameRecord
+from index.records import FrameRecord, Intrinsics
 from index.schema import (
     CENTRES_COLUMNS,
     DESCRIPTOR_COLUMNS,
+    GEOMETRY_COLUMNS,
     IDENT_COLUMNS,
     bad_rows,
     fixed_to_numpy,
+    geometry_of,
     table_to_records,
 )
 from index.verify import VerifiedFiles, VerifyStats, open_version
@@ -51,14 +55,29 @@ class SearchHit(NamedTuple):
 
 @dataclass(frozen=True)
 class Centres:
-    """SCC centres of N frames, in the order asked for.
+    """SCC centres of N frames, in the order asked for (named as in `FrameRecord`).
 
-    features [N x C x Dc] float16, xyz [N x C x 3] float32 (camera frame of each database frame).
+    centres [N x C x Dc] float16, centre_xyz [N x C x 3] float32 (camera frame of each database frame).
     """
 
     frame_ids: tuple[str, ...]
-    features: np.ndarray
-    xyz: np.ndarray
+    centres: np.ndarray
+    centre_xyz: np.ndarray
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """What pose refinement needs of N frames, in the order asked for.
+
+    poses [N x 4 x 4] float64 camera->map; intrinsics one per frame; points one [P_i x 9] float16 array
+    per frame (xyz, normal, rgb; camera frame); timestamps in seconds or None.
+    """
+
+    frame_ids: tuple[str, ...]
+    poses: np.ndarray
+    intrinsics: tuple[Intrinsics, ...]
+    points: tuple[np.ndarray, ...]
+    timestamps: tuple[float | None, ...]
 
 
 @dataclass(frozen=True)
@@ -72,6 +91,8 @@ class ViewContext:
     index_config: IndexConfig
     options: OpenOptions
     verified: VerifiedFiles
+    # The centres hot path (None: always read centres from the records).
+    slab: CentresSlab | None = None
 
 
 @dataclass(frozen=True)
@@ -94,25 +115,35 @@ class OpenReport:
 
 
 class RowMap:
-    """Key <-> frame id <-> row position of one version (positions are Lance `take` offsets)."""
+    """Key <-> frame id <-> row position of one version (positions are Lance `take` offsets), and each
+    row's centres digest [N x 16] uint8 (what the centres slab is checked against)."""
 
-    def __init__(self, keys: np.ndarray, frame_ids: list[str]) -> None:
+    def __init__(self, keys: np.ndarray, frame_ids: list[str], centres_digests: np.ndarray) -> None:
         self.keys = np.asarray(keys, dtype=np.int64)
         self.frame_ids = frame_ids
+        self.centres_digests = np.asarray(centres_digests, dtype=np.uint8).reshape(
+            len(self.keys), DIGEST_SIZE
+        )
         self.position_of = {f: i for i, f in enumerate(frame_ids)}
         self._order = np.argsort(self.keys, kind="stable")
         self._sorted = self.keys[self._order]
 
-    def appended(self, keys: np.ndarray, frame_ids: list[str]) -> RowMap:
+    def appended(self, keys: np.ndarray, frame_ids: list[str], centres_digests: np.ndarray) -> RowMap:
         """The mapping after an append of new frames (Lance puts the new fragment last, rows in order)."""
         return RowMap(
-            np.concatenate([self.keys, np.asarray(keys, dtype=np.int64)]), self.frame_ids + list(frame_ids)
+            np.concatenate([self.keys, np.asarray(keys, dtype=np.int64)]),
+            self.frame_ids + list(frame_ids),
+            np.concatenate([self.centres_digests, np.asarray(centres_digests, dtype=np.uint8)]),
         )
 
     def without(self, keys: np.ndarray) -> RowMap:
         """The mapping after deleting `keys` (a deletion only hides rows, the others keep their order)."""
         keep = ~np.isin(self.keys, keys)
-        return RowMap(self.keys[keep], [f for f, k in zip(self.frame_ids, keep, strict=True) if k])
+        return RowMap(
+            self.keys[keep],
+            [f for f, k in zip(self.frame_ids, keep, strict=True) if k],
+            self.centres_digests[keep],
+        )
 
     def positions_of_keys(self, keys: np.ndarray) -> np.ndarray:
         """Row positions of `keys` (all must be present)."""
@@ -200,16 +231,52 @@ class MapView:
         return [SearchHit(self.rows.frame_ids[p], float(s)) for p, s in zip(positions, scores, strict=True)]
 
     def fetch_centres(self, frame_ids: list[str]) -> Centres:
-        """Centres and centre coordinates of `frame_ids`, in one read (raises `FrameNotFound`)."""
-        cfg = self.config
+        """Centres and centre coordinates of `frame_ids`, in one read (raises `FrameNotFound`).
+
+        From the centres slab where its rows verify against the records' digests (always checked:
+        the slab is a cache), else from the records (checked per `verify_rows_on_read`), filling the
+        slab on the way.
+        """
         positions = self._positions(frame_ids)
+        slab = self._ctx.slab
+        if slab is None:
+            features, xyz = self._centres_from_records(positions)
+            return Centres(tuple(frame_ids), features, xyz)
+        keys = self.rows.keys[positions]
+        features, xyz, ok = slab.read(keys, self.rows.centres_digests[positions])
+        if not ok.all():
+            missing = np.flatnonzero(~ok)
+            f_missing, x_missing = self._centres_from_records(positions[missing])
+            features[missing] = f_missing
+            xyz[missing] = x_missing
+            slab.write(keys[missing], f_missing, x_missing)
+        return Centres(tuple(frame_ids), features, xyz)
+
+    def _centres_from_records(self, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """features [N x C x Dc] float16 and xyz [N x C x 3] float32 of rows at `positions`, from Lance."""
+        cfg = self.config
         check = self._ctx.options.verify_rows_on_read
         table = self._take(positions, CENTRES_COLUMNS if check else CENTRES_COLUMNS[:-1])
         if check:
             self._check_rows(table, "centres")
         features = fixed_to_numpy(table, "centres", np.float16, (cfg.num_centres, cfg.centre_dim))
         xyz = fixed_to_numpy(table, "centre_xyz", np.float32, (cfg.num_centres, 3))
-        return Centres(tuple(frame_ids), features, xyz)
+        return features, xyz
+
+    def fetch_geometry(self, frame_ids: list[str]) -> Geometry:
+        """Poses, intrinsics and stored points of `frame_ids` (for pose refinement), in one read.
+
+        Reads neither descriptors nor centres; checks the rows' record digests per
+        `verify_rows_on_read`. Raises `FrameNotFound`.
+        """
+        check = self._ctx.options.verify_rows_on_read
+        table = self._take(self._positions(frame_ids), GEOMETRY_COLUMNS if check else GEOMETRY_COLUMNS[:-1])
+        if check:
+            self._check_rows(table, "record")
+        geo = geometry_of(table)
+        return Geometry(
+            tuple(frame_ids), geo.poses, tuple(geo.intrinsics), tuple(geo.points), tuple(geo.timestamps)
+        )
 
     def get_frame(self, frame_id: str) -> FrameRecord:
         """The full stored record of one frame (raises `FrameNotFound`)."""
@@ -302,7 +369,8 @@ def _read_descriptors(
 def _scan_ids(ctx: ViewContext, entry: VersionEntry, dataset: lance.LanceDataset) -> RowMap:
     lazy = ctx.options.verify == "lazy"
     with lance_errors(ctx.name, "scan frame ids"):
-        table = dataset.to_table(columns=IDENT_COLUMNS if lazy else ["key", "frame_id"])
+        columns = [*(IDENT_COLUMNS if lazy else ["key", "frame_id"]), "centres_digest"]
+        table = dataset.to_table(columns=columns)
     if lazy:
         # In lazy mode the data files were not hashed, so the mapping is checked row by row.
         bad = bad_rows(table, "ident", ctx.config)
@@ -317,7 +385,18 @@ def _scan_ids(ctx: ViewContext, entry: VersionEntry, dataset: lance.LanceDataset
         )
     if len(set(ids)) != len(ids) or np.unique(keys).size != keys.size:
         raise CorruptMapError(ctx.name, f"version {entry.version} has duplicate frame ids or keys")
-    return RowMap(keys, ids)
+    digests = column_bytes(table, "centres_digest")
+    return RowMap(keys, ids, digests)
+
+
+def column_bytes(table: pa.Table, name: str) -> np.ndarray:
+    """A fixed_size_binary[16] column as [N x 16] uint8 (zero-copy where Arrow allows)."""
+    col = table.column(name).combine_chunks()
+    if len(col) == 0:
+        return np.zeros((0, DIGEST_SIZE), dtype=np.uint8)
+    buf = col.buffers()[1]
+    flat = np.frombuffer(buf, dtype=np.uint8, count=(col.offset + len(col)) * DIGEST_SIZE)
+    return flat[col.offset * DIGEST_SIZE :].reshape(len(col), DIGEST_SIZE)
 
 
 def build_view(
@@ -370,8 +449,10 @@ def build_view(
     else:
         digest = manifest.files[entry.lance_manifest].digest
         caches = list_caches(ctx.map_dir / "index")
-        # The exact version first, then the newest; any cache of this map can be caught up.
-        caches.sort(key=lambda c: (c[0] != entry.version, -c[0]))
+        # The exact version first, of the kind this size wants, then the newest; any cache of this map
+        # can be caught up (a cache of the other kind is converted from the vectors it holds).
+        wanted = choose_kind(len(rows.keys), ctx.index_config)
+        caches.sort(key=lambda c: (c[0] != entry.version, c[1] != wanted, -c[0]))
         for version, _, path in caches:
             try:
                 cached, header = read_cache(path, ctx.map_uuid, ctx.config.descriptor_dim)
@@ -382,7 +463,8 @@ def build_view(
                 index = None
                 continue
             exact = version == entry.version and header.lance_manifest_digest == digest
-            source = "cache" if exact and changes == 0 else "cache+catch-up"
+            same = exact and changes == 0 and index.kind == header.kind
+            source = "cache" if same else "cache+catch-up"
             break
         if index is None:
             kind = choose_kind(len(rows.keys), ctx.index_config)

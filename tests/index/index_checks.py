@@ -22,8 +22,8 @@ def check_view(view: MapView, expected: dict[str, int], *, full_records: int = 3
     records = {fid: make_record(fid, view.config, generation=expected[fid]) for fid in ids}
     centres = view.fetch_centres(ids)
     for k, fid in enumerate(ids):
-        assert np.array_equal(centres.features[k], records[fid].centres), fid
-        assert np.array_equal(centres.xyz[k], records[fid].centre_xyz), fid
+        assert np.array_equal(centres.centres[k], records[fid].centres), fid
+        assert np.array_equal(centres.centre_xyz[k], records[fid].centre_xyz), fid
     for fid, stored in zip(ids[:full_records], view.get_frames(ids[:full_records]), strict=True):
         assert same_record(stored, records[fid]), fid
     for fid in ids:

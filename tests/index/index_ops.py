@@ -2,7 +2,7 @@
 
 Operation i (tagged "op-<i>" in the map's versions) is a pure function of i, so a checker that knows
 the last operation a map acknowledged knows its exact expected content:
-  i % 6 in {0, 1, 3, 4}  add frames "<i>-0" .. "<i>-2" (generation 0)
+  i % 6 in {0, 1, 3, 4}  add frames "<i>-0" .. "<i>-5" (generation 0)
   i % 6 == 2             re-send op i-2's frames with new content (generation i) plus frame "<i>-0"
   i % 6 == 5             delete op i-1's frames
 """
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from functools import cache
 
-FRAMES_PER_ADD = 3
+FRAMES_PER_ADD = 6
 
 
 def op(i: int) -> tuple[str, list[tuple[str, int]]]:

@@ -47,7 +47,7 @@ def main() -> int:
                 centres = view.fetch_centres([h.frame_id for h in hits])
                 for k, h in enumerate(hits):
                     want = make_record(h.frame_id, generation=state[h.frame_id])
-                    assert np.array_equal(centres.features[k], want.centres), (view.version, h.frame_id)
+                    assert np.array_equal(centres.centres[k], want.centres), (view.version, h.frame_id)
                 reads += 1
     except Exception:
         traceback.print_exc()

@@ -55,7 +55,7 @@ def test_reader_threads_never_see_a_torn_version(store: MapStore) -> None:
                 centres = view.fetch_centres([h.frame_id for h in hits])
                 for k, h in enumerate(hits):
                     assert np.array_equal(
-                        centres.features[k], make_record(h.frame_id, generation=state[h.frame_id]).centres
+                        centres.centres[k], make_record(h.frame_id, generation=state[h.frame_id]).centres
                     )
                 # the map-level call sees some complete version too
                 assert m.search(make_record(fid, generation=state[fid]).descriptor, 1)

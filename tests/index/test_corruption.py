@@ -175,13 +175,15 @@ def test_lazy_mode_catches_a_flipped_byte_in_one_frames_centres_on_read(corpus: 
     flipped[offset + 37] ^= 0x10
     path.write_bytes(bytes(flipped))
     try:
-        lazy = MapStore(corpus["root"]).open_map("m", OpenOptions(verify="lazy", write_index_cache=False))
+        # Without the centres slab, which would serve the intact copy (see the slab test below).
+        options = OpenOptions(verify="lazy", write_index_cache=False, centres_slab=False)
+        lazy = MapStore(corpus["root"]).open_map("m", options)
         assert lazy.open_report.bytes_verified < sum(p.stat().st_size for p in corpus["data"])
         with pytest.raises(CorruptMapError, match="centres digest"):
             lazy.fetch_centres(["a11", "a12"])
         with pytest.raises(CorruptMapError):
             lazy.get_frame("a12")
-        assert lazy.fetch_centres(["a11", "a13"]).features.shape[0] == 2  # the rest still serves
+        assert lazy.fetch_centres(["a11", "a13"]).centres.shape[0] == 2  # the rest still serves
         _open_fails(corpus)  # full verification refuses the map outright
     finally:
         path.write_bytes(data)
@@ -209,3 +211,33 @@ def test_lances_mutable_version_hint_is_not_needed(corpus: dict) -> None:
         check_view(MapStore(corpus["root"]).open_map("m", NO_CACHE_WRITE).snapshot(), corpus["state"])
     finally:
         hint.write_bytes(data)
+
+
+def test_flipped_byte_in_centres_slab_is_caught_and_healed(corpus: dict) -> None:
+    """The slab is a cache checked against the records' digests: a flipped byte in a live row is never
+    served (the row comes from the records instead, and is written back); a truncated slab refills."""
+    slab = corpus["root"] / "m" / "index" / "centres.slab"
+    row_bytes = TINY.num_centres * TINY.centre_dim * 2 + TINY.num_centres * 3 * 4
+    rng = np.random.default_rng(9)
+    with MapStore(corpus["root"]).open_map("m", OpenOptions(hash_threads=1)) as m:
+        ids = m.frame_ids()
+        m.fetch_centres(ids)  # make sure every live row is in the slab
+        detected = 0
+        for _ in range(POSITIONS_PER_KIND):
+            fid = ids[int(rng.integers(len(ids)))]
+            pos = m.snapshot().key_of(fid) * row_bytes + int(rng.integers(row_bytes))
+            data = slab.read_bytes()
+            flipped = bytearray(data)
+            flipped[pos] ^= int(rng.integers(1, 256))
+            slab.write_bytes(bytes(flipped))
+            want = make_record(fid, TINY, generation=corpus["state"][fid])
+            got = m.fetch_centres([fid])
+            assert np.array_equal(got.centres[0], want.centres) and np.array_equal(
+                got.centre_xyz[0], want.centre_xyz
+            )
+            detected += slab.read_bytes() == data  # healed: the bad row was detected and rewritten
+        assert detected == POSITIONS_PER_KIND
+        with open(slab, "r+b") as f:
+            f.truncate(slab.stat().st_size // 2)
+        check_view(m.snapshot(), corpus["state"])
+        assert slab.stat().st_size >= (max(m.snapshot().rows.keys) + 1) * row_bytes

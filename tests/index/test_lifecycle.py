@@ -57,7 +57,7 @@ def test_config_dims_are_per_map(store: MapStore) -> None:
     store.create_map("big", big)
     with store.open_map("big") as m:
         m.add_frames([make_record("r", big)])
-        assert m.fetch_centres(["r"]).features.shape == (1, 4, 8)
+        assert m.fetch_centres(["r"]).centres.shape == (1, 4, 8)
         assert m.config == big
     assert store.describe("big").config == big
 
@@ -246,3 +246,4 @@ def test_writers_incremental_id_mapping_equals_a_fresh_scan(tiny_map: Map, store
     with store.open_map("tiny") as fresh:
         scanned = fresh.snapshot().rows
         assert np.array_equal(mine.keys, scanned.keys) and mine.frame_ids == scanned.frame_ids
+        assert np.array_equal(mine.centres_digests, scanned.centres_digests)

@@ -13,7 +13,7 @@ import pytest
 from index_checks import check_view
 from index_synth import TINY, make_record
 
-from index import IndexConfig, InvalidRecord, Map, MapStore, OpenOptions
+from index import FrameNotFound, IndexConfig, InvalidRecord, Map, MapStore, OpenOptions
 from index.index_cache import list_caches
 
 
@@ -56,14 +56,38 @@ def test_empty_map_searches_to_nothing(store: MapStore) -> None:
 def test_fetch_centres_in_requested_order_with_duplicates(tiny_map: Map) -> None:
     ids = ["f7", "f2", "f7", "f19"]
     centres = tiny_map.fetch_centres(ids)
-    assert centres.features.shape == (4, 8, 16) and centres.features.dtype == np.float16
-    assert centres.xyz.shape == (4, 8, 3) and centres.xyz.dtype == np.float32
+    assert centres.centres.shape == (4, 8, 16) and centres.centres.dtype == np.float16
+    assert centres.centre_xyz.shape == (4, 8, 3) and centres.centre_xyz.dtype == np.float32
     for k, fid in enumerate(ids):
-        assert np.array_equal(centres.features[k], make_record(fid).centres)
-        assert np.array_equal(centres.xyz[k], make_record(fid).centre_xyz)
+        assert np.array_equal(centres.centres[k], make_record(fid).centres)
+        assert np.array_equal(centres.centre_xyz[k], make_record(fid).centre_xyz)
     assert centres.frame_ids == tuple(ids)
     with pytest.raises(TypeError):
         tiny_map.fetch_centres("f7")
+
+
+def test_fetch_centres_from_the_records_equals_the_slab(tiny_map: Map, store: MapStore) -> None:
+    ids = ["f7", "f2", "f7", "f19"]
+    with store.open_map("tiny", OpenOptions(centres_slab=False)) as direct:
+        a, b = direct.fetch_centres(ids), tiny_map.fetch_centres(ids)
+        assert np.array_equal(a.centres, b.centres) and np.array_equal(a.centre_xyz, b.centre_xyz)
+    with pytest.raises(FrameNotFound):
+        tiny_map.fetch_centres(["f1", "nope"])
+
+
+def test_fetch_geometry_returns_poses_intrinsics_and_points_in_order(tiny_map: Map) -> None:
+    tiny_map.add_frames([make_record("bare", n_points=0)])
+    ids = ["f3", "bare", "f0", "f3"]
+    geo = tiny_map.fetch_geometry(ids)
+    assert geo.frame_ids == tuple(ids) and geo.poses.shape == (4, 4, 4) and geo.poses.dtype == np.float64
+    for k, fid in enumerate(ids):
+        want = make_record(fid, n_points=0 if fid == "bare" else None)
+        assert np.array_equal(geo.poses[k], want.pose)
+        assert geo.intrinsics[k] == want.intrinsics
+        assert geo.points[k].dtype == np.float16 and np.array_equal(geo.points[k], want.points)
+        assert geo.timestamps[k] == want.timestamp
+    with pytest.raises(FrameNotFound):
+        tiny_map.fetch_geometry(["nope"])
 
 
 def test_hnsw_above_threshold_with_tombstones_and_rebuild(store: MapStore) -> None:
