@@ -8,7 +8,15 @@ from __future__ import annotations
 
 import typer
 
-from service.cli import dataset_cmd, preprocess_cmd, sources_cmd
+from service.cli import (
+    dataset_cmd,
+    ingest_cmd,
+    localize_cmd,
+    maps_cmd,
+    preprocess_cmd,
+    serve_cmd,
+    sources_cmd,
+)
 
 app = typer.Typer(
     name="placerec",
@@ -18,6 +26,10 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 app.command("preprocess")(preprocess_cmd.preprocess)
+app.command("serve")(serve_cmd.serve)
+app.command("ingest")(ingest_cmd.ingest)
+app.command("localize")(localize_cmd.localize)
+app.add_typer(maps_cmd.app, name="maps")
 app.command("sources")(sources_cmd.sources)
 app.add_typer(dataset_cmd.app, name="dataset")
 
