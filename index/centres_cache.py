@@ -125,6 +125,21 @@ class CentresSlab:
                 os.unlink(tmp)
             log.warning("could not rebuild the centres slab %s: %s", self.path, exc)
 
+    def reopen_if_replaced(self) -> None:
+        """Follow a `rebuild` by another process (it renamed a new file over ours)."""
+        with self._lock:
+            fd = self._fd
+            try:
+                same = fd is not None and os.fstat(fd).st_ino == os.stat(self.path).st_ino
+            except OSError:
+                same = False
+            if same:
+                return
+            self._fd = None
+            self._open()
+        if fd is not None:
+            os.close(fd)
+
     def close(self) -> None:
         """Release the file (later reads miss and fall back to the records)."""
         with self._lock:

@@ -403,6 +403,8 @@ class Map:
             view, report = build_view(self._ctx, manifest, manifest.head_entry, base=self._view)
             self._view = view
             self._unpersisted += report.index_changes
+            if self._ctx.slab is not None:
+                self._ctx.slab.reopen_if_replaced()
         self._manifest = manifest
 
     @contextlib.contextmanager

@@ -55,11 +55,13 @@ class MapInfo:
 
 
 def _tree_size(path: Path) -> int:
+    """Bytes allocated on disk under `path` (the centres slab is sparse: its length overstates it)."""
     total = 0
     for root, _, names in os.walk(path):
         for name in names:
             with contextlib.suppress(FileNotFoundError):
-                total += os.stat(os.path.join(root, name)).st_size
+                st = os.stat(os.path.join(root, name))
+                total += min(st.st_size, st.st_blocks * 512) if st.st_blocks else st.st_size
     return total
 
 

@@ -35,6 +35,7 @@ def test_create_list_describe_delete(store: MapStore) -> None:
         TINY.model_fingerprint,
     )
     assert info.config == TINY and info.size_bytes > 0
+    empty_size = info.size_bytes
     store.create_map("b", TINY)
     with pytest.raises(MapExists):
         store.create_map("a", TINY)
@@ -43,6 +44,10 @@ def test_create_list_describe_delete(store: MapStore) -> None:
         m.add_frames([make_record(f"x{i}") for i in range(5)])
     info = store.describe("a")
     assert (info.version, info.frame_count, info.num_versions) == (2, 5, 2)
+    # 5 frames hold >= 5 x (centres + descriptors) bytes on disk
+    assert info.size_bytes >= empty_size + 5 * (
+        TINY.num_centres * TINY.centre_dim * 2 + TINY.descriptor_dim * 4
+    )
     store.delete_map("a")
     assert store.list_maps() == ["b"]
     for call in (lambda: store.describe("a"), lambda: store.open_map("a"), lambda: store.delete_map("a")):
@@ -209,6 +214,7 @@ def test_closed_map_refuses_calls(tiny_map: Map) -> None:
 def test_compact_merges_fragments_and_keeps_everything(tiny_map: Map, store: MapStore) -> None:
     for b in range(4):
         tiny_map.add_frames([make_record(f"c{b}-{j}") for j in range(3)])
+    gone = [tiny_map.snapshot().key_of(f) for f in ("f0", "c1-1")]
     tiny_map.delete_frames(["f0", "c1-1"])
     before = tiny_map.version
     state = {f"f{i}": 0 for i in range(1, 20)} | {
@@ -219,6 +225,13 @@ def test_compact_merges_fragments_and_keeps_everything(tiny_map: Map, store: Map
     assert v > before and tiny_map.versions()[-1].op == "compact"  # Lance may commit it in steps
     assert len(tiny_map.snapshot().dataset.get_fragments()) == 1
     check_view(tiny_map.snapshot(), state, full_records=30)
+    # The centres slab was rebuilt with the live rows only: the deleted frames' rows are holes.
+    row_bytes = TINY.num_centres * TINY.centre_dim * 2 + TINY.num_centres * 3 * 4
+    slab = (store.root / "tiny" / "index" / "centres.slab").read_bytes()
+    for key in gone:
+        assert not any(slab[key * row_bytes : (key + 1) * row_bytes])
+    live = tiny_map.snapshot().key_of("f1")
+    assert any(slab[live * row_bytes : (live + 1) * row_bytes])
     assert tiny_map.compact() == v  # nothing left to merge
     check_view(tiny_map.at_version(before), state)
     with store.open_map("tiny") as fresh:
