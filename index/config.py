@@ -13,7 +13,7 @@ import os
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-VerifyMode = Literal["full", "lazy"]
+VerifyMode = Literal["full", "lazy", "background"]
 
 
 @dataclass(frozen=True)
@@ -106,7 +106,10 @@ class OpenOptions:
     # "full": at open (and at `at_version`), hash every file the version consists of (Lance manifest,
     # data files, deletion files) against the manifest's checksums -- ~2.2 s/GiB on the dev VM.
     # "lazy": hash only the manifests and deletion files at open; data are then protected by the
-    # per-row digests checked on every read (see `verify_rows_on_read`). Both refuse to serve corrupt data.
+    # per-row digests checked on every read (see `verify_rows_on_read`).
+    # "background": open as "lazy", then hash the data files in a background thread; if one fails the
+    # map refuses every read from then on (`Map.wait_verified` waits for the result). Fast open, and the
+    # whole-file guarantee of "full" a few seconds later. All three refuse to serve corrupt data.
     verify: VerifyMode = "full"
     # Check the per-row digests of everything read (centres, records, descriptors): ~1 ms per 1 MB.
     verify_rows_on_read: bool = True
@@ -137,8 +140,8 @@ class OpenOptions:
     lock_timeout_s: float = 30.0
 
     def __post_init__(self) -> None:
-        if self.verify not in ("full", "lazy"):
-            raise ValueError(f"verify must be 'full' or 'lazy', got {self.verify!r}")
+        if self.verify not in ("full", "lazy", "background"):
+            raise ValueError(f"verify must be 'full', 'lazy' or 'background', got {self.verify!r}")
         if self.search_threads < 1 or self.build_threads < 1 or self.hash_threads < 1:
             raise ValueError("thread counts must be >= 1")
         if self.index_cache_min_changes < 0 or self.index_cache_fraction < 0:

@@ -42,7 +42,14 @@ from index.manifest import MANIFEST_NAME, Manifest, VersionEntry, load_manifest,
 from index.names import validate_frame_id
 from index.records import FrameRecord, normalize_batch
 from index.schema import CENTRES_COLUMNS, bad_rows, fixed_to_numpy, records_to_table
-from index.verify import RECORDS_DIR, VerifiedFiles, lance_manifest_paths, list_files, verify_all
+from index.verify import (
+    RECORDS_DIR,
+    BackgroundVerifier,
+    VerifiedFiles,
+    lance_manifest_paths,
+    list_files,
+    verify_all,
+)
 from index.view import (
     Centres,
     Geometry,
@@ -101,6 +108,7 @@ class Map:
         except FileNotFoundError as exc:
             raise MapNotFound(name) from exc
         self._manifest = manifest
+        verified = VerifiedFiles()
         self._ctx = ViewContext(
             name=name,
             map_dir=map_dir,
@@ -108,16 +116,23 @@ class Map:
             config=manifest.config,
             index_config=options.index or manifest.config.index,
             options=options,
-            verified=VerifiedFiles(),
+            verified=verified,
             slab=CentresSlab(map_dir / CACHE_DIR / SLAB_NAME, manifest.config, options.write_index_cache)
             if options.centres_slab
             else None,
+            verifier=BackgroundVerifier(name, map_dir, verified) if options.verify == "background" else None,
         )
         self._write_mutex = threading.Lock()
         self._cache_mutex = threading.Lock()
         self._closed = False
-        view, report = build_view(self._ctx, manifest, manifest.head_entry)
+        try:
+            view, report = build_view(self._ctx, manifest, manifest.head_entry)
+        except BaseException:
+            self._release()
+            raise
         self._view = view
+        if self._ctx.verifier is not None:
+            self._ctx.verifier.submit(manifest, manifest.head_entry)
         self.open_report: OpenReport = report
         self._unpersisted = 0 if report.index_source == "cache" else max(report.index_changes, 1)
         self._maybe_persist_index()
@@ -199,7 +214,10 @@ class Map:
         entry = manifest.entry(version)
         if entry is None:
             raise VersionNotFound(self.name, version, [v.version for v in manifest.versions])
-        return build_view(self._ctx, manifest, entry, base=view)[0]
+        older = build_view(self._ctx, manifest, entry, base=view)[0]
+        if self._ctx.verifier is not None:
+            self._ctx.verifier.submit(manifest, entry)
+        return older
 
     def refresh(self) -> int:
         """Pick up versions committed by other processes; returns the current version."""
@@ -362,8 +380,20 @@ class Map:
         with contextlib.suppress(MapNotFound, OSError):
             self._maybe_persist_index(force=True)
         self._closed = True
+        self._release()
+
+    def _release(self) -> None:
         if self._ctx.slab is not None:
             self._ctx.slab.close()
+        if self._ctx.verifier is not None:
+            self._ctx.verifier.stop()
+
+    def wait_verified(self, timeout_s: float | None = None) -> bool:
+        """Verify mode "background": wait until the data files of every version this map has served are
+        hashed; True, or False on timeout. Raises `CorruptMapError` if one failed (the map then refuses
+        every read). Other modes verified at open: True at once."""
+        self._check_open()
+        return True if self._ctx.verifier is None else self._ctx.verifier.wait(timeout_s)
 
     def __enter__(self) -> Map:
         return self
@@ -386,6 +416,8 @@ class Map:
 
     def _live(self) -> MapView:
         self._check_open()
+        if self._ctx.verifier is not None:
+            self._ctx.verifier.check()
         return self._view
 
     def _load_manifest(self) -> Manifest:
@@ -405,12 +437,16 @@ class Map:
             self._unpersisted += report.index_changes
             if self._ctx.slab is not None:
                 self._ctx.slab.reopen_if_replaced()
+            if self._ctx.verifier is not None:
+                self._ctx.verifier.submit(manifest, manifest.head_entry)
         self._manifest = manifest
 
     @contextlib.contextmanager
     def _writing(self) -> Iterator[Manifest]:
         """Hold the map's writer locks; yields the freshest manifest with its head as the current view."""
         self._check_open()
+        if self._ctx.verifier is not None:  # never build on a map that failed verification
+            self._ctx.verifier.check()
         with self._write_mutex:
             try:
                 with exclusive_lock(

@@ -7,7 +7,9 @@ data and deletion files, which must be recorded too and are hashed according to 
 
 from __future__ import annotations
 
+import logging
 import os
+import queue
 import threading
 import time
 from dataclasses import dataclass
@@ -20,6 +22,8 @@ from index.config import VerifyMode
 from index.errors import CorruptMapError
 from index.lance_errors import lance_errors
 from index.manifest import Manifest, VersionEntry
+
+log = logging.getLogger(__name__)
 
 RECORDS_DIR = "records.lance"
 # Lance rewrites this hint in place on every commit (it is only a shortcut to the newest version and
@@ -113,8 +117,8 @@ def open_version(
 ) -> tuple[lance.LanceDataset, VerifyStats]:
     """Verify the files of `entry` per `mode` and open the Lance dataset at that version.
 
-    "full" hashes the Lance manifest, data files and deletion files; "lazy" the Lance manifest and
-    the (small) deletion files only. Files this process already verified are skipped.
+    "full" hashes the Lance manifest, data files and deletion files; "lazy" and "background" the Lance
+    manifest and the (small) deletion files only. Files this process already verified are skipped.
     """
     start = time.perf_counter()
     records_dir = map_dir / RECORDS_DIR
@@ -153,3 +157,76 @@ def verify_all(map_name: str, map_dir: Path, manifest: Manifest, threads: int) -
             if rel not in manifest.files:
                 raise CorruptMapError(map_name, f"version {entry.version} references an unrecorded file", rel)
     return VerifyStats(len(manifest.files), n_bytes, time.perf_counter() - start)
+
+
+class BackgroundVerifier:
+    """Hashes the data files of versions after they are served (verify mode "background").
+
+    The map opens as in lazy mode (every row read is checked against its digests, so nothing wrong is
+    served meanwhile) and this thread then hashes every data file of the version against the manifest,
+    at one thread's pace; if one fails, the map refuses every read from then on (`check` raises the
+    `CorruptMapError`), exactly as a full verification at open would have refused it.
+    """
+
+    def __init__(self, map_name: str, map_dir: Path, verified: VerifiedFiles) -> None:
+        self._name = map_name
+        self._records_dir = map_dir / RECORDS_DIR
+        self._verified = verified
+        self._queue: queue.Queue[tuple[Manifest, VersionEntry] | None] = queue.Queue()
+        self._idle = threading.Event()
+        self._idle.set()
+        self._pending = 0
+        self._lock = threading.Lock()
+        self.error: CorruptMapError | None = None
+        self.bytes_verified = 0
+        self._thread = threading.Thread(target=self._run, name=f"verify-{map_name}", daemon=True)
+        self._thread.start()
+
+    def submit(self, manifest: Manifest, entry: VersionEntry) -> None:
+        """Queue the data files of `entry` (those not verified yet) for hashing."""
+        with self._lock:
+            self._pending += 1
+            self._idle.clear()
+        self._queue.put((manifest, entry))
+
+    def check(self) -> None:
+        """Raise the `CorruptMapError` a background check found, if any."""
+        if self.error is not None:
+            raise self.error
+
+    def wait(self, timeout_s: float | None = None) -> bool:
+        """Wait until everything submitted is verified: True, or False on timeout; raises
+        `CorruptMapError` if a file failed."""
+        done = self._idle.wait(timeout_s)
+        self.check()
+        return done
+
+    def stop(self) -> None:
+        """End the thread after the file it is hashing (pending versions are dropped)."""
+        self._queue.put(None)
+
+    def _run(self) -> None:
+        while (item := self._queue.get()) is not None:
+            manifest, entry = item
+            try:
+                if self.error is None:
+                    self._verify(manifest, entry)
+            except CorruptMapError as exc:
+                log.error("map %r refuses to serve: %s", self._name, exc)
+                self.error = exc
+            except Exception as exc:  # the dataset vanished or Lance failed: refuse, never guess
+                log.error("map %r: background verification failed: %r", self._name, exc)
+                self.error = CorruptMapError(self._name, f"background verification failed: {exc!r}")
+            finally:
+                with self._lock:
+                    self._pending -= 1
+                    if self._pending == 0:
+                        self._idle.set()
+
+    def _verify(self, manifest: Manifest, entry: VersionEntry) -> None:
+        with lance_errors(self._name, f"open version {entry.version}"):
+            dataset = lance.dataset(str(self._records_dir), version=entry.version)
+            data, _ = fragment_files(dataset, self._name)
+        todo = self._verified.pending(data)
+        self.bytes_verified += _check(self._name, self._records_dir, manifest, todo, 1)
+        self._verified.add(todo)

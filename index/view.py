@@ -38,7 +38,7 @@ from index.schema import (
     geometry_of,
     table_to_records,
 )
-from index.verify import VerifiedFiles, VerifyStats, open_version
+from index.verify import BackgroundVerifier, VerifiedFiles, VerifyStats, open_version
 
 log = logging.getLogger(__name__)
 
@@ -93,6 +93,8 @@ class ViewContext:
     verified: VerifiedFiles
     # The centres hot path (None: always read centres from the records).
     slab: CentresSlab | None = None
+    # Verify mode "background": its `check()` raises once a data file failed.
+    verifier: BackgroundVerifier | None = None
 
 
 @dataclass(frozen=True)
@@ -212,6 +214,7 @@ class MapView:
         descriptor [D] float32 (L2-normalised, like the stored ones; it is not re-normalised here).
         Returns at most `top_n` hits, best first; fewer when the map is smaller.
         """
+        self._guard()
         query = np.asarray(descriptor, dtype=np.float32)
         if query.shape != (self.config.descriptor_dim,):
             raise InvalidRecord(
@@ -237,6 +240,7 @@ class MapView:
         the slab is a cache), else from the records (checked per `verify_rows_on_read`), filling the
         slab on the way.
         """
+        self._guard()
         positions = self._positions(frame_ids)
         slab = self._ctx.slab
         if slab is None:
@@ -269,6 +273,7 @@ class MapView:
         Reads neither descriptors nor centres; checks the rows' record digests per
         `verify_rows_on_read`. Raises `FrameNotFound`.
         """
+        self._guard()
         check = self._ctx.options.verify_rows_on_read
         table = self._take(self._positions(frame_ids), GEOMETRY_COLUMNS if check else GEOMETRY_COLUMNS[:-1])
         if check:
@@ -284,6 +289,7 @@ class MapView:
 
     def get_frames(self, frame_ids: list[str]) -> list[FrameRecord]:
         """Full stored records of `frame_ids`, in that order, in one read."""
+        self._guard()
         table = self._take(self._positions(frame_ids), None)
         if self._ctx.options.verify_rows_on_read:
             for group in ("ident", "descriptor", "centres", "record"):
@@ -296,11 +302,16 @@ class MapView:
 
     def export(self, path: Path | str) -> Path:
         """Write this version to one portable, checksummed file (see `index.export`)."""
+        self._guard()
         from index.export import export_view  # export imports this module
 
         return export_view(self, Path(path))
 
     # internals --------------------------------------------------------------------------------------
+    def _guard(self) -> None:
+        if self._ctx.verifier is not None:
+            self._ctx.verifier.check()
+
     def _positions(self, frame_ids: list[str]) -> np.ndarray:
         if isinstance(frame_ids, str):
             raise TypeError("frame_ids must be a list of strings, not one string")
@@ -367,7 +378,7 @@ def _read_descriptors(
 
 
 def _scan_ids(ctx: ViewContext, entry: VersionEntry, dataset: lance.LanceDataset) -> RowMap:
-    lazy = ctx.options.verify == "lazy"
+    lazy = ctx.options.verify != "full"
     with lance_errors(ctx.name, "scan frame ids"):
         columns = [*(IDENT_COLUMNS if lazy else ["key", "frame_id"]), "centres_digest"]
         table = dataset.to_table(columns=columns)

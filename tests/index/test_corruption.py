@@ -241,3 +241,29 @@ def test_flipped_byte_in_centres_slab_is_caught_and_healed(corpus: dict) -> None
             f.truncate(slab.stat().st_size // 2)
         check_view(m.snapshot(), corpus["state"])
         assert slab.stat().st_size >= (max(m.snapshot().rows.keys) + 1) * row_bytes
+
+
+def test_background_mode_serves_at_once_then_refuses_a_flipped_byte_in_data(corpus: dict) -> None:
+    options = OpenOptions(verify="background", write_index_cache=False, hash_threads=1)
+    query = make_record("a3").descriptor
+
+    def detected() -> None:
+        try:
+            m = MapStore(corpus["root"]).open_map("m", options)
+        except CorruptMapError:
+            return  # the checks a lazy open makes caught it already
+        with m:
+            view = m.snapshot()
+            with pytest.raises(CorruptMapError):
+                m.wait_verified(timeout_s=60)
+            for read in (lambda: m.search(query, 3), lambda: view.search(query, 3), m.snapshot):
+                with pytest.raises(CorruptMapError):
+                    read()
+            with pytest.raises(CorruptMapError):
+                m.add_frames([make_record("late")])
+
+    assert _flip_each(corpus["data"], detected, seed=10) == POSITIONS_PER_KIND
+    with MapStore(corpus["root"]).open_map("m", options) as m:
+        assert m.open_report.bytes_verified < sum(p.stat().st_size for p in corpus["data"])
+        assert m.wait_verified(timeout_s=60)
+        check_view(m.snapshot(), corpus["state"])
