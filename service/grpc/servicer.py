@@ -90,8 +90,12 @@ class PlaceRecognitionServicer(pb_grpc.PlaceRecognitionServicer):
         request_id = next((str(v) for k, v in metadata if k == REQUEST_ID_KEY), "") or uuid.uuid4().hex[:16]
         call = _Call(operation, request_id, None, Deadline.of(context), time.perf_counter())
         context.set_trailing_metadata(((REQUEST_ID_KEY, request_id),))
-        call.key = api_key_from_metadata(metadata)
         return call
+
+    @staticmethod
+    def _authenticate(call: _Call, context: grpc.aio.ServicerContext) -> None:
+        """Read the call's API key from metadata (a malformed entry raises Unauthenticated)."""
+        call.key = api_key_from_metadata(context.invocation_metadata())
 
     def _authorize(self, call: _Call, map_id: str | None, access: Access) -> None:
         self._keys.authorize(call.key, map_id, access)
@@ -143,6 +147,7 @@ class PlaceRecognitionServicer(pb_grpc.PlaceRecognitionServicer):
         call: _Call | None = None
         try:
             call = self._begin(context, operation)
+            self._authenticate(call, context)
             result = await handler(call)
             call.deadline.check("the reply")
             return result
@@ -300,6 +305,7 @@ class PlaceRecognitionServicer(pb_grpc.PlaceRecognitionServicer):
         queue: asyncio.Queue = asyncio.Queue()
         try:
             call = self._begin(context, "LocalizeStream")
+            self._authenticate(call, context)
             self._keys.scopes_of(call.key)  # a missing or unknown key ends the call at once
             slots = asyncio.Semaphore(self._window)
             reader = asyncio.create_task(self._read_queries(call, request_iterator, slots, queue))
