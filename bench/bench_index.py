@@ -150,6 +150,8 @@ def measure(root: Path, size: int, ingest: dict, args: argparse.Namespace) -> di
     t0 = time.perf_counter()
     MapStore(root).open_map(NAME, OpenOptions(index=EXACT)).close()
     out["exact_cache_write_open_s"] = time.perf_counter() - t0
+    for path in (root / NAME / "index").glob("*-hnsw.faiss"):
+        path.unlink()
     t0 = time.perf_counter()
     MapStore(root).open_map(NAME, OpenOptions(verify="lazy", index=HNSW)).close()
     out["hnsw_build_open_s"] = time.perf_counter() - t0
@@ -160,6 +162,12 @@ def measure(root: Path, size: int, ingest: dict, args: argparse.Namespace) -> di
     ]:
         out[label], source = timed_open(root, options, drop, repeats)
         assert source == "cache", (label, source)
+    t0 = time.perf_counter()
+    bg = MapStore(root).open_map(NAME, OpenOptions(verify="background", write_index_cache=False, index=EXACT))
+    out["open_background_cached_s"] = time.perf_counter() - t0
+    assert bg.wait_verified(timeout_s=3600)
+    out["background_verified_after_s"] = time.perf_counter() - t0
+    bg.close()
     out["open_lazy_exact_rebuilt_s"], source = timed_open(
         root, OpenOptions(verify="lazy", write_index_cache=False, index=EXACT), True, 1
     )
@@ -238,10 +246,11 @@ def print_row(r: dict, prev: dict | None) -> None:
             r[f"ram_marginal_bytes_per_frame_{kind}"] = (
                 r[f"ram_bytes_{kind}"] - prev[f"ram_bytes_{kind}"]
             ) / (n - prev["frames"])
-    print(
-        f"ingest (records only): {r['ingest_fps']:.0f} frames/s; batch of {r['batch']} p50 "
-        f"{r['batch_p50_ms']:.0f} ms, p99 {r['batch_p99_ms']:.0f} ms"
-    )
+    if r.get("ingest_fps") is not None:
+        print(
+            f"ingest (records only): {r['ingest_fps']:.0f} frames/s; batch of {r['batch']} p50 "
+            f"{r['batch_p50_ms']:.0f} ms, p99 {r['batch_p99_ms']:.0f} ms"
+        )
     print(
         f"disk: {r['disk_bytes_per_frame'] / 1024:.1f} KiB/frame (records {r['records_bytes_per_frame'] / 1024:.1f}"
         f" KiB); RAM: exact {r['ram_bytes_per_frame_exact']:.0f} B/frame "
@@ -256,6 +265,8 @@ def print_row(r: dict, prev: dict | None) -> None:
     )
     print(
         f"open: lazy+cache {r['open_lazy_cached_s'] * 1e3:.0f} ms, full+cache {r['open_full_cached_s'] * 1e3:.0f} ms, "
+        f"background+cache {r['open_background_cached_s'] * 1e3:.0f} ms (fully verified after "
+        f"{r['background_verified_after_s']:.1f} s), "
         f"lazy+HNSW cache {r['open_lazy_hnsw_cached_s'] * 1e3:.0f} ms, lazy+exact rebuilt "
         f"{r['open_lazy_exact_rebuilt_s'] * 1e3:.0f} ms; HNSW build (open) {r['hnsw_build_open_s']:.1f} s"
     )
@@ -285,7 +296,9 @@ def main() -> None:
     parser.add_argument("--points", type=int, default=3000)
     parser.add_argument("--queries", type=int, default=1000)
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--root", type=Path, default=None, help="store folder (default: a temporary one)")
+    parser.add_argument(
+        "--root", type=Path, default=None, help="store folder, kept (default: a temporary one, removed)"
+    )
     parser.add_argument("--json", type=Path, default=None, help="also write the figures here")
     args = parser.parse_args()
     sizes = sorted(int(s) for s in args.sizes.split(","))
@@ -293,26 +306,37 @@ def main() -> None:
     root = args.root or Path(tempfile.mkdtemp(prefix="bench-index-"))
     rng = np.random.default_rng(0)
     store = MapStore(root)
-    store.create_map(NAME, MapConfig(model_fingerprint=FINGERPRINT, max_points=max(args.points, 1)))
+    if NAME in store.list_maps():  # --root of an earlier run: grow (or just re-measure) that map
+        count = store.describe(NAME).frame_count
+    else:
+        store.create_map(NAME, MapConfig(model_fingerprint=FINGERPRINT, max_points=max(args.points, 1)))
+        count = 0
     print(f"store {root}; {args.points} points/frame, batches of {args.batch}; cpu count {os.cpu_count()}")
-    results = []
-    count = 0
+    results: list[dict] = []
     try:
         for size in sizes:
             batch_s: list[float] = []
+            batch_n: list[int] = []
             with store.open_map(NAME, OpenOptions(index=EXACT)) as m:
+                if count > size:
+                    raise SystemExit(f"the map at --root already holds {count} > {size} frames")
                 while count < size:
                     batch = synthetic_batch(rng, count, min(args.batch, size - count), args.points)
                     t0 = time.perf_counter()
                     m.add_frames(batch)
                     batch_s.append(time.perf_counter() - t0)
+                    batch_n.append(len(batch))
                     count += len(batch)
-            ingest = {
-                "ingest_fps": (size - (results[-1]["frames"] if results else 0)) / sum(batch_s),
-                "batch": args.batch,
-                "batch_p50_ms": ms(batch_s, 50),
-                "batch_p99_ms": ms(batch_s, 99),
-            }
+            ingest = (
+                {
+                    "ingest_fps": sum(batch_n) / sum(batch_s),
+                    "batch": args.batch,
+                    "batch_p50_ms": ms(batch_s, 50),
+                    "batch_p99_ms": ms(batch_s, 99),
+                }
+                if batch_s
+                else {}
+            )
             results.append(measure(root, size, ingest, args))
             print_row(results[-1], results[-2] if len(results) > 1 else None)
             if args.json:
