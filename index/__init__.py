@@ -18,14 +18,18 @@ Public API (names stable; see each docstring):
           versions() -> [VersionInfo], refresh() (see other processes' commits)
           writes (one writer per map, across processes): add_frames (idempotent by frame id: a re-sent
           id replaces the frame), delete_frames, rollback(v), compact(); export(path) -> one file
-          checks: verify() -> VerifyReport; open_report: OpenReport (what the open verified, index source)
+          checks: verify() -> VerifyReport (deep); open_report: OpenReport (what the open verified, index
+          source); wait_verified() (verify mode "background")
   MapView the same reads, pinned to one acknowledged version (search + fetch see the same frames)
   FrameRecord, Intrinsics   what is stored per frame (shapes in FrameRecord's docstring)
   MapConfig (shapes, model fingerprint, IndexConfig), OpenOptions (verify mode, threads, caches)
+  Verify modes: "full" hashes every file of the version at open (~0.7 s/GiB here); "lazy" hashes the
+  manifests only and checks each row's digests when it is read; "background" opens as lazy, hashes the
+  data files in a thread after, and refuses every read once one fails (fast open, full guarantee).
   Errors: StoreError and its subclasses below; CorruptMapError means the map refuses to serve.
 
-Names are validated (`MAP_NAME_PATTERN`: lower-case ASCII letters, digits, `_.-`, starting with a letter or digit,
-<= 64 characters).
+Names are validated (`MAP_NAME_PATTERN`: lower-case ASCII letters, digits, `_.-`, starting with a
+letter or digit, <= 64 characters).
 Scores are inner products of L2-normalised descriptors (cosine similarity), higher is better.
 See `index.store` for the on-disk layout and `index.map` for the write protocol.
 """

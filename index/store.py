@@ -8,6 +8,8 @@ On-disk layout:
         placerec.manifest       our manifest: config, acknowledged versions, checksums (see manifest.py)
         records.lance/          the Lance dataset of frame records: the source of truth
         index/v<version>-<kind>.faiss   the FAISS index cache (derived, checksummed, rebuilt at need)
+        index/centres.slab      the centres of every frame by key, for fetch_centres (derived, checked per
+                                row against the records' digests; see centres_cache.py)
         writer.lock             fcntl lock: one writer per map
 """
 
