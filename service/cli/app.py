@@ -9,6 +9,7 @@ from __future__ import annotations
 import typer
 
 from service.cli import (
+    batch_cmd,
     dataset_cmd,
     ingest_cmd,
     localize_cmd,
@@ -30,6 +31,7 @@ app.command("serve")(serve_cmd.serve)
 app.command("ingest")(ingest_cmd.ingest)
 app.command("localize")(localize_cmd.localize)
 app.add_typer(maps_cmd.app, name="maps")
+app.command("batch")(batch_cmd.batch)
 app.command("sources")(sources_cmd.sources)
 app.add_typer(dataset_cmd.app, name="dataset")
 
