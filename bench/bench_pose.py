@@ -6,9 +6,11 @@ The problem is the serving one: 100 SCC centres per frame (float16 features, 256
 cosine similarity (half of the pairs wrong), RANSAC on the pairs, point-to-plane ICP of ~3000 float32
 query points (800 used) against ~3000 stored float32 points with normals. The scene is the synthetic
 room corner of model.geometry.registration.synthetic (known answer, so the errors are printed too).
-Printed: the median (and p10 / p90 / min) milliseconds of the whole estimate_pose call, with the
-candidate's k-d tree built inside and with it cached (ICPTarget), the median of each stage, and the
-load average, because on a shared machine the spread says how far to trust the figures.
+Printed for the whole estimate_pose call, with the candidate's k-d tree built inside and with it cached
+(ICPTarget): the median CPU time of the calling thread (what the call costs on a core of its own) and
+the wall-clock median / p10 / p90 / min (what it took on this machine, with whatever else was running);
+then the wall-clock median of each stage and the load average, which says how far the wall clock was
+stretched by other processes.
 When ../shared/data (or PLACEREC_SHARED_DATA) holds TUM fr1/xyz, ICP alone on real frames 0 -> 5 is
 timed as well (initialised 5 cm / 3 degrees off the ground truth).
 """
@@ -42,21 +44,31 @@ from model.geometry.registration import ICPTarget, PoseConfig, estimate_pose, ic
 from model.geometry.registration.synthetic import make_pair, random_motion  # noqa: E402
 
 
-def _times(fn: Callable[[], object], repeats: int) -> np.ndarray:
-    """Milliseconds [repeats] of fn() after three warm-up calls."""
+def _times(fn: Callable[[], object], repeats: int) -> tuple[np.ndarray, np.ndarray]:
+    """(wall-clock ms [repeats], CPU ms of this thread [repeats]) of fn() after three warm-up calls.
+
+    With one thread, the CPU time is what the call costs when it has a core to itself: on a shared,
+    oversubscribed machine the wall clock also counts the time other processes held the core.
+    """
     for _ in range(3):
         fn()
-    out = np.empty(repeats)
+    wall = np.empty(repeats)
+    cpu = np.empty(repeats)
     for i in range(repeats):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.thread_time()
         fn()
-        out[i] = (time.perf_counter() - start) * 1e3
-    return out
+        wall[i] = (time.perf_counter() - start) * 1e3
+        cpu[i] = (time.thread_time() - start_cpu) * 1e3
+    return wall, cpu
 
 
-def _line(name: str, ms: np.ndarray) -> str:
-    p10, p50, p90 = np.percentile(ms, [10, 50, 90])
-    return f"{name:<44} median {p50:6.2f} ms   p10 {p10:6.2f}   p90 {p90:6.2f}   min {ms.min():6.2f}"
+def _line(name: str, times: tuple[np.ndarray, np.ndarray]) -> str:
+    wall, cpu = times
+    p10, p50, p90 = np.percentile(wall, [10, 50, 90])
+    return (
+        f"{name:<42} CPU median {np.median(cpu):6.2f} ms (p90 {np.percentile(cpu, 90):6.2f}) | "
+        f"wall median {p50:6.2f} ms, p10 {p10:6.2f}, p90 {p90:6.2f}, min {wall.min():6.2f}"
+    )
 
 
 def _real_icp(repeats: int) -> None:
