@@ -127,3 +127,15 @@ def test_several_candidates_that_agree_form_the_consensus() -> None:
         ),
     )
     assert not failed.success and combine_estimates([failed]) is None
+
+
+def test_the_same_input_gives_the_same_estimate() -> None:
+    pair = make_pair(outlier_ratio=0.6, point_noise=0.004, centre_noise=0.02, seed=11)
+    a, b = estimate_pose(pair.query, pair.candidate), estimate_pose(pair.query, pair.candidate)
+    np.testing.assert_array_equal(a.query_to_candidate, b.query_to_candidate)
+    assert (a.inliers, a.fitness, a.rmse, a.ransac_iterations) == (
+        b.inliers,
+        b.fitness,
+        b.rmse,
+        b.ransac_iterations,
+    )
