@@ -55,6 +55,7 @@ def bind_socket(host: str, port: int):  # -> socket.socket
 async def run_servers(settings) -> None:  # settings: Settings
     """Open the recognizer, start gRPC and REST on it, print their addresses, serve until signalled."""
     import asyncio
+    import signal
     import sys
     from concurrent.futures import ThreadPoolExecutor
 
@@ -90,6 +91,10 @@ async def run_servers(settings) -> None:  # settings: Settings
         if grpc_server is not None:
             print(f"placerec: gRPC on {shown}:{grpc_server.port}", flush=True)
         sys.stdout.flush()
+        # uvicorn re-raises the signal that stopped it once it has shut down; with these (restored)
+        # handlers that re-raise is a no-op, so the cleanup below runs and the process exits with 0.
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: None)
         await server.serve(sockets=[sock])
     finally:
         if grpc_server is not None:
