@@ -1,0 +1,35 @@
+# placerec service image: CPU only, serving extras only (no torch), non-root, store on a volume.
+#   docker build -f docker/Dockerfile -t placerec .        (from the repository root)
+#   docker run -p 8000:8000 -p 50051:50051 -v placerec-store:/data placerec
+# The shipped model (model/weights/cpu) is copied to /opt/placerec/model; mount another model folder
+# there (or set PLACEREC_MODEL_DIR) to serve a different one.
+
+FROM python:3.11-slim AS build
+WORKDIR /src
+COPY pyproject.toml README.md ./
+COPY service ./service
+COPY model ./model
+COPY index ./index
+COPY proto ./proto
+RUN pip install --no-cache-dir --prefix=/install ".[serve]"
+
+FROM python:3.11-slim
+RUN useradd --create-home --uid 10001 --shell /usr/sbin/nologin placerec \
+    && mkdir -p /data /opt/placerec \
+    && chown placerec:placerec /data
+COPY --from=build /install /usr/local
+COPY model/weights/cpu /opt/placerec/model
+ENV PLACEREC_STORE=/data \
+    PLACEREC_MODEL_DIR=/opt/placerec/model \
+    PLACEREC_HOST=0.0.0.0 \
+    PLACEREC_HTTP_PORT=8000 \
+    PLACEREC_GRPC_PORT=50051 \
+    OMP_NUM_THREADS=1 \
+    PYTHONUNBUFFERED=1
+USER placerec
+WORKDIR /home/placerec
+VOLUME ["/data"]
+EXPOSE 8000 50051
+HEALTHCHECK --interval=30s --timeout=5s --start-period=60s --retries=3 \
+    CMD ["python", "-c", "import os, urllib.request; urllib.request.urlopen('http://127.0.0.1:' + os.environ['PLACEREC_HTTP_PORT'] + '/readyz', timeout=4)"]
+CMD ["placerec", "serve"]
