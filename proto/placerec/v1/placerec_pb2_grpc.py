@@ -117,8 +117,10 @@ class PlaceRecognitionServicer:
     def IngestFrames(self, request_iterator, context):
         """Streams frames into one map. Each message carries one frame or a batch; every message names the
         same map (later messages may leave map_id empty). The reply says, per frame and in the order sent,
-        whether it was stored or rejected and why; a rejected frame does not fail the call. Frames are
-        durable once the reply arrives (each message's batch is committed as it is received).
+        whether it was stored or rejected and why; a rejected frame does not fail the call. Each message's
+        batch is committed (durably) as it is received, so when a call fails part-way (deadline, an error
+        of the call) the batches before stay stored; re-sending a frame_id replaces that frame, so a client
+        can simply resend the whole stream.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')

@@ -70,12 +70,14 @@ class ServerProcess:
         raise AssertionError(f"no server log line matches {pattern!r}:\n{self.log_text()[-3000:]}")
 
 
-def start_server(store: Path, model: Path, log_path: Path, extra_env: dict[str, str]) -> ServerProcess:
+def start_server(
+    store: Path, model: Path, log_path: Path, extra_env: dict[str, str], workers: int = 2
+) -> ServerProcess:
     """Start `placerec serve` on free ports and wait until it prints both addresses."""
     env = quiet_env() | extra_env
     log = log_path.open("w", encoding="utf-8")
     cmd = [*placerec_cli(), "serve", "--store", str(store), "--host", "127.0.0.1", "--http-port", "0"]
-    cmd += ["--grpc-port", "0", "--model-dir", str(model), "--workers", "2"]
+    cmd += ["--grpc-port", "0", "--model-dir", str(model), "--workers", str(workers)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=log, text=True, env=env)
     lines: queue.Queue[str | None] = queue.Queue()
 

@@ -192,3 +192,25 @@ def test_concurrent_clients_ingest_and_localize_without_errors(grpc_server, corn
     for t in threads:
         t.join(timeout=300)
     assert not errors, errors
+
+
+def test_grpc_requests_are_counted_in_the_shared_metrics(grpc_server, admin, corner_map) -> None:
+    import httpx
+
+    admin.stub.Localize(
+        pb.LocalizeRequest(map_id="corner", frame=corner_frame(pose=False)),
+        metadata=admin.metadata,
+        timeout=60,
+    )
+    with pytest.raises(grpc.RpcError):
+        admin.stub.GetMap(pb.GetMapRequest(map_id="not-there"), metadata=admin.metadata, timeout=30)
+    text = httpx.get(f"{grpc_server.rest_url}/metrics", timeout=30).text
+    counted = {
+        line.split(" ")[0]: float(line.split(" ")[1])
+        for line in text.splitlines()
+        if line.startswith("placerec_requests_total{") and 'transport="grpc"' in line
+    }
+    ok = [v for k, v in counted.items() if 'operation="Localize"' in k and 'code="OK"' in k]
+    not_found = [v for k, v in counted.items() if 'operation="GetMap"' in k and 'code="NOT_FOUND"' in k]
+    assert ok and ok[0] >= 1 and not_found and not_found[0] >= 1, counted
+    assert 'placerec_stage_seconds_count{operation="localize",stage="embed"}' in text
