@@ -9,7 +9,10 @@ depth 16-bit PNG, colour JPEG) over `Localize`, with top_n = `--top-n` (20):
   * latency: `--queries` sequential queries, one client: end-to-end p50/p99 as the client sees it, and the
     server's per-stage breakdown (decode, preprocess, embed, search, rerank, pose, total) p50/p99;
   * throughput: 1, 2, 4 concurrent clients (one channel each, unary Localize in a loop) for `--duration`
-    seconds each: queries/s, client p50/p99, errors; and one client streaming over LocalizeStream.
+    seconds each: queries/s, client p50/p99, errors; and one client streaming over LocalizeStream;
+  * transport overhead: client end-to-end minus the server's own total, per query;
+  * ingestion: `--ingest-frames` real frames streamed over IngestFrames (`--per-message` per message)
+    into another map: frames/s and the server's per-stage milliseconds per frame.
 
 The model is `--model-dir`, else the shipped cpu model, else the `cpu` variant exported with random
 weights into a temporary folder (same graphs and shapes, so the same cost). Prints a table and one JSON
@@ -20,6 +23,7 @@ recognizer threads, each numeric library limited to one thread.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import subprocess
@@ -119,9 +123,39 @@ def query_requests(top_n: int) -> list[pb.LocalizeRequest]:
     return [pb.LocalizeRequest(map_id=MAP, frame=frame_to_proto(q.frame), top_n=top_n) for q in queries]
 
 
+def ingest_rate(url: str, count: int, per_message: int) -> dict:
+    """Real frames (TUM fr1/xyz, repeated under new ids) streamed over IngestFrames into a fresh map."""
+    base = list(from_source("tum", QUERY_SEQUENCE).frames)
+    frames = []
+    for i in range(count):
+        q = base[i % len(base)]
+        frames.append(
+            frame_to_proto(dataclasses.replace(q.frame, frame_id=f"ingest-{i:05d}", pose=q.known_pose))
+        )
+
+    def messages():
+        for i in range(0, count, per_message):
+            yield pb.IngestFramesRequest(map_id="bench-ingest", frames=frames[i : i + per_message])
+
+    with connect(url) as client:
+        client.stub.CreateMap(pb.CreateMapRequest(map_id="bench-ingest"), timeout=60)
+        started = time.perf_counter()
+        reply = client.stub.IngestFrames(messages(), timeout=600)
+        elapsed = time.perf_counter() - started
+    return {
+        "frames": count,
+        "per_message": per_message,
+        "stored": reply.stored_count,
+        "seconds": round(elapsed, 2),
+        "frames_per_s": round(reply.stored_count / elapsed, 2),
+        "server_stage_ms_per_frame": {k: round(v / max(1, count), 2) for k, v in reply.timing_ms.items()},
+    }
+
+
 def latency(url: str, requests: list[pb.LocalizeRequest], count: int) -> dict:
     """Sequential Localize calls: client end-to-end and server per-stage timings."""
     wall: list[float] = []
+    overhead: list[float] = []
     stages: dict[str, list[float]] = {s: [] for s in STAGES}
     statuses: dict[str, int] = {}
     with connect(url) as client:
@@ -129,6 +163,8 @@ def latency(url: str, requests: list[pb.LocalizeRequest], count: int) -> dict:
             t0 = time.perf_counter()
             reply = client.stub.Localize(requests[i % len(requests)], timeout=60)
             wall.append((time.perf_counter() - t0) * 1000.0)
+            # What gRPC adds: serialisation, the frame's bytes over loopback, the hop to a worker thread.
+            overhead.append(wall[-1] - reply.timing_ms["total"])
             for stage in STAGES:
                 if stage in reply.timing_ms:
                     stages[stage].append(reply.timing_ms[stage])
@@ -137,6 +173,8 @@ def latency(url: str, requests: list[pb.LocalizeRequest], count: int) -> dict:
             assert len(reply.matches) > 0
     return {
         "client_ms": percentiles(wall),
+        "transport_overhead_ms": percentiles(overhead),
+        "request_bytes": int(np.mean([r.ByteSize() for r in requests])),
         "server_stage_ms": {s: percentiles(v) for s, v in stages.items() if v},
         "statuses": statuses,
     }
@@ -220,6 +258,8 @@ def main() -> None:
     parser.add_argument("--clients", default="1,2,4", help="concurrency levels")
     parser.add_argument("--model-dir", default=None, help="exported model folder to serve")
     parser.add_argument("--workers", type=int, default=2, help="server recognizer threads")
+    parser.add_argument("--ingest-frames", type=int, default=20, help="real frames ingested for frames/s")
+    parser.add_argument("--per-message", type=int, default=4, help="frames per IngestFrames message")
     parser.add_argument("--out", default=None, help="also write the JSON result here")
     args = parser.parse_args()
 
@@ -257,6 +297,7 @@ def main() -> None:
                     for c in args.clients.split(",")
                 ],
                 "stream": stream_throughput(server.grpc_url, requests, args.duration),
+                "ingest": ingest_rate(server.grpc_url, args.ingest_frames, args.per_message),
             }
             result["load_average_at_end"] = [round(v, 2) for v in os.getloadavg()]
         finally:
@@ -273,6 +314,9 @@ def main() -> None:
         )
     s = result["stream"]
     print(f"LocalizeStream, 1 client: {s['queries_per_s']} q/s, errors {s['errors']}")
+    print(f"transport overhead (client - server total): p50 {lat['transport_overhead_ms']['p50']} ms")
+    ing = result["ingest"]
+    print(f"IngestFrames: {ing['frames_per_s']} frames/s ({ing['stored']}/{ing['frames']} stored)")
     text = json.dumps(result, indent=2)
     print(text)
     if args.out:
