@@ -12,7 +12,8 @@ frame is reported per frame.
 
 Decision: a query is LOCALIZED when its best match's score reaches `Settings.localize_threshold`
 (CSCC score in (0, 1)) or, with rerank=false, `Settings.global_threshold` (cosine in [-1, 1]); when a
-pose is estimated, it must also pass the pose rejection of `service.pose_step`.
+pose is estimated, it must also pass the geometric criteria of `service.pose_step` (inliers, fitness,
+rmse); NOT_LOCALIZED answers list the criteria that failed (`reasons`).
 """
 
 from __future__ import annotations
@@ -33,10 +34,12 @@ from index.records import normalize_record
 from model.geometry.errors import GeometryError, TooLittleGeometryError
 from model.geometry.frame import RGBDFrame
 from model.geometry.preprocess import NetworkInput, preprocess_frame, preprocess_points
+from model.geometry.registration import RejectionConfig
 from service.decode import DecodeLimits, decode_frame
 from service.errors import FailedPrecondition, InvalidInput, ServiceError, TooLarge, Unavailable
 from service.frames import DecodedPoints, FrameInput
 from service.metrics import ServiceMetrics
+from service.pose_step import PoseStep
 from service.results import (
     LOCALIZED,
     NOT_LOCALIZED,
@@ -122,13 +125,13 @@ class Recognizer:
         store: MapStore,
         config: RecognizerConfig,
         metrics: ServiceMetrics | None = None,
-        pose_step: object | None = None,
+        pose_step: PoseStep | None = None,
     ) -> None:
         self.runtime = runtime
         self.store = store
         self.config = config
         self.metrics = metrics or ServiceMetrics()
-        self.pose_step = pose_step
+        self.pose_step = pose_step or PoseStep()
         self.fingerprint: str = runtime.fingerprint
         self._maps: dict[str, Map] = {}
         self._lock = threading.Lock()
@@ -145,7 +148,15 @@ class Recognizer:
             )
         runtime = ModelRuntime.from_dir(model_dir, RuntimeConfig(intra_op_threads=settings.intra_op_threads))
         store = MapStore(settings.store, options=OpenOptions(verify=settings.verify))  # type: ignore[arg-type]
-        recognizer = cls(runtime, store, RecognizerConfig.from_settings(settings), metrics)
+        pose_step = PoseStep(
+            rejection=RejectionConfig(
+                min_inliers=settings.pose_min_inliers,
+                min_fitness=settings.pose_min_fitness,
+                max_rmse=settings.pose_max_rmse,
+            ),
+            candidates=settings.pose_candidates,
+        )
+        recognizer = cls(runtime, store, RecognizerConfig.from_settings(settings), metrics, pose_step)
         for name in store.list_maps():
             try:
                 recognizer._map(name)
@@ -443,7 +454,6 @@ class Recognizer:
         ids = [h.frame_id for h in hits]
         global_scores = np.array([h.score for h in hits], dtype=np.float64)
         scores = global_scores
-        candidate_xyz = None
         with watch.stage("rerank"):
             if rerank and ids:
                 with _store_errors():
@@ -452,7 +462,6 @@ class Recognizer:
                     self.runtime.rerank(np.asarray(emb.centres), centres.centres.astype(np.float32)),
                     dtype=np.float64,
                 )
-                candidate_xyz = centres.centre_xyz
         order = np.argsort(-scores, kind="stable")[:top_k]
         with _store_errors():
             records = view.get_frames([ids[i] for i in order]) if len(order) else []
@@ -461,19 +470,17 @@ class Recognizer:
             for i, r in zip(order, records, strict=True)
         ]
         threshold = self.config.localize_threshold if rerank else self.config.global_threshold
-        localized = bool(matches) and matches[0].score >= threshold
         pose = None
-        if return_pose and matches and self.pose_step is not None:
+        if return_pose and records:
             with watch.stage("pose"):
-                best = int(order[0])
-                pose = self.pose_step.estimate(
-                    net=net,
-                    query_centres=np.asarray(emb.centres),
-                    query_centre_xyz=np.asarray(emb.centre_xyz),
-                    candidate=records[0],
-                    candidate_centre_xyz=None if candidate_xyz is None else candidate_xyz[best],
-                )
-            localized = localized and pose.accepted
+                pose = self.pose_step.estimate(net, emb, records)
+        localized, reasons = self.pose_step.decide(
+            score=matches[0].score if matches else None,
+            global_score=matches[0].global_score if matches else None,
+            reranked=rerank,
+            score_threshold=threshold,
+            pose=pose,
+        )
         status = LOCALIZED if localized else NOT_LOCALIZED
         timing = watch.total()
         self.metrics.observe_stages("localize", timing)
@@ -484,9 +491,10 @@ class Recognizer:
             map_version=view.version,
             timing_ms=timing,
             pose=None if pose is None else pose.pose,
-            pose_confidence=None if pose is None else pose.confidence,
+            pose_confidence=None if pose is None or pose.pose is None else pose.confidence,
             inliers=None if pose is None else pose.inliers,
-            pose_candidate=None if pose is None else matches[0].frame_id,
+            pose_candidate=None if pose is None else pose.candidate,
+            reasons=list(reasons),
         )
 
     # health --------------------------------------------------------------------------------------

@@ -85,3 +85,5 @@ class LocalizeResult:
     pose_confidence: float | None = None
     inliers: int | None = None
     pose_candidate: str | None = None
+    # Why the answer is NOT_LOCALIZED (failed criteria, e.g. "inliers 4 < 8"); empty when LOCALIZED.
+    reasons: list[str] = field(default_factory=list)

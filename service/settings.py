@@ -67,6 +67,14 @@ class Settings(BaseSettings):
     global_threshold: float = Field(
         0.8, ge=-1.0, le=1.0, description="Global score needed for LOCALIZED when rerank=false."
     )
+    pose_candidates: int = Field(1, ge=1, le=20, description="Best matches the pose is estimated against.")
+    # Geometric criteria of a LOCALIZED answer with a pose (registration.RejectionConfig's defaults,
+    # uncalibrated; issue 8 calibrates them on data).
+    pose_min_inliers: float | None = Field(8.0, description="RANSAC inliers needed (None: off).")
+    pose_min_fitness: float | None = Field(0.3, description="Share of query points ICP explains (None: off).")
+    pose_max_rmse: float | None = Field(
+        0.03, description="Largest ICP point-to-plane rmse, metres (None: off)."
+    )
     verify: str = Field("lazy", description="Map verification at open: 'full' or 'lazy' (see index).")
     log_level: str = Field("info", description="Python logging level.")
 

@@ -105,6 +105,8 @@ def localize_out(result: LocalizeResult) -> LocalizeOut:
         pose=None if result.pose is None else list(result.pose),
         pose_confidence=result.pose_confidence,
         inliers=result.inliers,
+        pose_candidate=result.pose_candidate,
+        reasons=result.reasons,
         map_version=result.map_version,
         timing_ms=result.timing_ms,
     )

@@ -167,8 +167,10 @@ class LocalizeOut(BaseModel):
     status: Literal["LOCALIZED", "NOT_LOCALIZED"]
     matches: list[MatchOut]
     pose: Pose16 | None = Field(None, description="Estimated query camera->map pose, when available.")
-    pose_confidence: float | None = None
-    inliers: int | None = None
+    pose_confidence: float | None = Field(None, description="In [0, 1]; None without a pose.")
+    inliers: int | None = Field(None, description="RANSAC inliers among the centre matches.")
+    pose_candidate: str | None = Field(None, description="The match the pose was registered against.")
+    reasons: list[str] = Field(default_factory=list, description="Why NOT_LOCALIZED: the failed criteria.")
     map_version: int
     timing_ms: dict[str, float] = Field(
         description="Milliseconds per stage: decode, preprocess, embed, search, rerank, pose, total."

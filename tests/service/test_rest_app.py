@@ -284,3 +284,25 @@ def test_points_form_is_ingested_and_queried(client) -> None:
     assert body["matches"][0]["global_score"] == pytest.approx(1.0, abs=1e-3)
     wrong_rgb = {**query, "points": {**query["points"], "rgb": base64.b64encode(b"\x01\x02").decode()}}
     _problem(client.post("/v1/maps/cloud/localize", json=wrong_rgb), 422, "points.rgb")
+
+
+def test_pose_of_a_stored_frame_is_its_stored_pose(client) -> None:
+    from model.geometry.pose import make_pose, quaternion_to_matrix
+
+    client.post("/v1/maps", json={"map_id": "posed"})
+    pose = make_pose(quaternion_to_matrix(np.array([0.1, -0.2, 0.05, 0.97])), np.array([1.0, -0.5, 2.0]))
+    frames = [synthetic_frame(7, "p0", pose), synthetic_frame(8, "p1")]
+    assert client.post("/v1/maps/posed/frames", json={"frames": frames}).json()["stored"] == 2
+    body = client.post("/v1/maps/posed/localize", json={**query_of(frames[0]), "rerank": False}).json()
+    assert body["matches"][0]["frame_id"] == "p0" and body["pose_candidate"] == "p0"
+    estimated = np.asarray(body["pose"]).reshape(4, 4)
+    assert np.abs(estimated[:3, 3] - pose[:3, 3]).max() < 0.01
+    assert np.abs(estimated[:3, :3] - pose[:3, :3]).max() < 0.01
+    assert body["inliers"] >= 8 and 0.0 <= body["pose_confidence"] <= 1.0
+    assert body["timing_ms"]["pose"] > 0
+    no_pose = client.post(
+        "/v1/maps/posed/localize", json={**query_of(frames[0]), "return_pose": False}
+    ).json()
+    assert no_pose["pose"] is None and "pose" not in no_pose["timing_ms"]
+    strict = client.post("/v1/maps/posed/localize", json={**query_of(frames[0]), "rerank": False}).json()
+    assert strict["status"] == "LOCALIZED" and strict["reasons"] == []

@@ -1,0 +1,129 @@
+"""The pose stage of a query and the LOCALIZED / NOT_LOCALIZED decision (model.geometry.registration).
+
+After reranking, the query's SCC centres are matched with those of the best `candidates` matches,
+RANSAC + point-to-plane ICP against each candidate's stored points give query camera -> candidate
+camera, chained with the candidate's stored pose to the query's camera -> map pose (4x4, metres,
+OpenCV axes). With several candidates the agreeing estimates are combined (consensus).
+
+Decision (registration.decide): LOCALIZED when the best match's score reaches the score threshold of
+the ranking used (`Settings.localize_threshold` for CSCC scores, `Settings.global_threshold` with
+rerank=false) and, when a pose was asked for, the pose passes the geometric criteria of
+`RejectionConfig` (inliers, ICP fitness, rmse). Without a pose only the score criterion applies.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from index import FrameRecord
+from model.geometry.preprocess import NetworkInput
+from model.geometry.registration import (
+    FrameGeometry,
+    PoseConfig,
+    RejectionConfig,
+    RejectionFeatures,
+    combine_estimates,
+    decide,
+    estimate_poses,
+)
+from service.runtime import Embedding
+
+
+@dataclass(frozen=True)
+class PoseOutcome:
+    """The pose answer of one query: pose (16 floats) or None, with its evidence and the time it took."""
+
+    pose: tuple[float, ...] | None
+    confidence: float
+    inliers: int
+    fitness: float
+    rmse: float
+    agreeing: int
+    candidate: str | None
+    failure: str | None
+    timing_ms: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class PoseStep:
+    """Pose estimation over the top `candidates` matches, and the decision."""
+
+    config: PoseConfig = field(default_factory=PoseConfig)
+    rejection: RejectionConfig = field(default_factory=RejectionConfig)
+    candidates: int = 1
+
+    def estimate(self, net: NetworkInput, emb: Embedding, records: list[FrameRecord]) -> PoseOutcome:
+        """The query's pose from `records` (best match first; the first `candidates` are used)."""
+        start = time.perf_counter()
+        query = FrameGeometry(
+            centre_xyz=emb.centre_xyz, centre_features=emb.centres, points=net.xyz, normals=net.normals
+        )
+        chosen = records[: max(1, self.candidates)]
+        candidates = [
+            FrameGeometry(
+                centre_xyz=r.centre_xyz,
+                centre_features=r.centres.astype(np.float32),
+                points=r.points[:, 0:3].astype(np.float32),
+                normals=r.points[:, 3:6].astype(np.float32),
+                pose=r.pose,
+            )
+            for r in chosen
+        ]
+        estimates = estimate_poses(query, candidates, self.config)
+        timing = {"pose": (time.perf_counter() - start) * 1000.0}
+        best = 0
+        pose = estimates[0].pose if estimates[0].success else None
+        confidence = estimates[0].confidence
+        agreeing = 0
+        if len(estimates) > 1:
+            consensus = combine_estimates(estimates, self.config.consensus)
+            if consensus is not None:
+                best = int(consensus.members[0])
+                pose, confidence, agreeing = consensus.pose, consensus.confidence, int(consensus.agreeing)
+        est = estimates[best]
+        return PoseOutcome(
+            pose=None if pose is None else tuple(float(v) for v in np.asarray(pose).reshape(16)),
+            confidence=float(confidence),
+            inliers=int(est.inliers),
+            fitness=float(est.fitness),
+            rmse=float(est.rmse),
+            agreeing=agreeing,
+            candidate=chosen[best].frame_id if pose is not None else None,
+            failure=None if pose is not None else est.failure,
+            timing_ms=timing,
+        )
+
+    def decide(
+        self,
+        *,
+        score: float | None,
+        global_score: float | None,
+        reranked: bool,
+        score_threshold: float,
+        pose: PoseOutcome | None,
+    ) -> tuple[bool, tuple[str, ...]]:
+        """(localized, reasons it is not) for the best match's scores and the pose (None: not asked)."""
+        if score is None:
+            return False, ("the map has no frames",)
+        cfg = replace(
+            self.rejection if pose is not None else self.rejection.scores_only(),
+            min_rerank_score=score_threshold if reranked else None,
+            min_global_score=None if reranked else score_threshold,
+        )
+        features = RejectionFeatures(
+            rerank_score=score if reranked else float("nan"),
+            global_score=float("nan") if global_score is None else global_score,
+            inliers=float("nan") if pose is None or pose.pose is None else pose.inliers,
+            fitness=float("nan") if pose is None or pose.pose is None else pose.fitness,
+            rmse=float("nan") if pose is None or pose.pose is None else pose.rmse,
+            agreeing=float("nan") if pose is None else pose.agreeing,
+            confidence=float("nan") if pose is None else pose.confidence,
+        )
+        decision = decide(features, cfg)
+        reasons = decision.reasons
+        if pose is not None and pose.pose is None and pose.failure:
+            reasons = (f"no pose: {pose.failure}", *reasons)
+        return decision.localized, tuple(reasons)
