@@ -28,19 +28,21 @@ async def ingest_frames(map_id: str, body: IngestRequest, request: Request, ctx:
     limit = ctx.settings.max_frames_per_request
     if len(body.frames) > limit:
         raise TooLarge(f"{len(body.frames)} frames in one request, the limit is {limit}", "frames")
-    frames = []
-    slots = []
-    rejected: dict[int, FrameOutcomeOut] = {}
-    for index, item in enumerate(body.frames):
-        try:
-            frames.append(frame_input(item))
-            slots.append(index)
-        except InvalidInput as exc:
-            rejected[index] = FrameOutcomeOut(
-                index=index, frame_id=item.frame_id, stored=False, error=exc.message, field=exc.field
-            )
-    result = await ctx.call(recognizer.ingest, map_id, frames)
-    out = ingest_out(result, rejected)
+
+    def run() -> IngestOut:
+        # base64 decoding runs here, on a worker thread, so the event loop only parses JSON.
+        frames = []
+        rejected: dict[int, FrameOutcomeOut] = {}
+        for index, item in enumerate(body.frames):
+            try:
+                frames.append(frame_input(item))
+            except InvalidInput as exc:
+                rejected[index] = FrameOutcomeOut(
+                    index=index, frame_id=item.frame_id, stored=False, error=exc.message, field=exc.field
+                )
+        return ingest_out(recognizer.ingest(map_id, frames), rejected)
+
+    out = await ctx.call(run)
     if out.stored == 0:
         errors = [o.model_dump() for o in out.frames]
         first = next((o for o in out.frames if not o.stored), None)

@@ -20,14 +20,18 @@ async def localize(map_id: str, body: LocalizeRequest, request: Request, ctx: Ct
     `Settings.localize_threshold`), NOT_LOCALIZED otherwise (an answer, not an error).
     """
     authorize(request, map_id, "read")
-    query = frame_input(body)
-    result = await ctx.call(
-        ctx.require_recognizer().localize,
-        map_id,
-        query,
-        top_n=body.top_n,
-        top_k=body.top_k,
-        rerank=body.rerank,
-        return_pose=body.return_pose,
-    )
-    return localize_out(result)
+    recognizer = ctx.require_recognizer()
+
+    def run() -> LocalizeOut:
+        # base64 decoding runs here, on a worker thread, so the event loop only parses JSON.
+        result = recognizer.localize(
+            map_id,
+            frame_input(body),
+            top_n=body.top_n,
+            top_k=body.top_k,
+            rerank=body.rerank,
+            return_pose=body.return_pose,
+        )
+        return localize_out(result)
+
+    return await ctx.call(run)

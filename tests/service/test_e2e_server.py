@@ -85,6 +85,10 @@ def test_held_out_frames_are_answered_from_the_map(server, sequence) -> None:
         assert out["map_version"] == info["version"]
         assert out["timing_ms"]["total"] > 0
     # A map frame sent back as a query finds itself first by global descriptor (same preprocessing).
+    traced = httpx.get(f"{server.rest_url}/v1/maps/room", headers={"X-Request-ID": "e2e-trace-7"}, timeout=30)
+    assert traced.headers["x-request-id"] == "e2e-trace-7"
+    time.sleep(0.5)  # the access log line is written after the response
+    assert "[e2e-trace-7] GET /v1/maps/room 200" in server.log.read_text()
     own = _localize(server.rest_url, query_of(frame_body(sequence[MAP_FRAMES[3]])), rerank=False)
     assert own["matches"][0]["frame_id"] == sequence.frame_ids[MAP_FRAMES[3]]
     assert own["matches"][0]["global_score"] == pytest.approx(1.0, abs=1e-3)
