@@ -140,10 +140,11 @@ class PlaceRecognitionServicer(pb_grpc.PlaceRecognitionServicer):
         log.error("grpc request_id=%s internal error", request_id, exc_info=error)
         await context.abort(grpc.StatusCode.INTERNAL, f"internal server error (request id {request_id})")
 
-    async def _unary(
+    async def _one_reply(
         self, context: grpc.aio.ServicerContext, operation: str, handler: Callable[[_Call], Any]
     ) -> Any:
-        """Run ``await handler(call)`` with the common error handling, metrics and logging."""
+        """An RPC with one reply (unary or client-streaming): ``await handler(call)`` with the common
+        authentication, error handling, metrics and logging."""
         call: _Call | None = None
         try:
             call = self._begin(context, operation)
@@ -169,7 +170,7 @@ class PlaceRecognitionServicer(pb_grpc.PlaceRecognitionServicer):
                 await self._run(call, "create_map", self._recognizer.create_map, request.map_id)
             )
 
-        return await self._unary(context, "CreateMap", handle)
+        return await self._one_reply(context, "CreateMap", handle)
 
     async def ListMaps(
         self, request: pb.ListMapsRequest, context: grpc.aio.ServicerContext
@@ -180,7 +181,7 @@ class PlaceRecognitionServicer(pb_grpc.PlaceRecognitionServicer):
             visible = [m for m in maps if self._keys.may(call.key, m.map_id, "read")]
             return pb.ListMapsResponse(maps=[out.map_info(m) for m in visible])
 
-        return await self._unary(context, "ListMaps", handle)
+        return await self._one_reply(context, "ListMaps", handle)
 
     async def GetMap(self, request: pb.GetMapRequest, context: grpc.aio.ServicerContext) -> pb.MapInfo:
         async def handle(call: _Call) -> pb.MapInfo:
@@ -189,7 +190,7 @@ class PlaceRecognitionServicer(pb_grpc.PlaceRecognitionServicer):
                 await self._run(call, "describe_map", self._recognizer.describe_map, request.map_id)
             )
 
-        return await self._unary(context, "GetMap", handle)
+        return await self._one_reply(context, "GetMap", handle)
 
     async def DeleteMap(
         self, request: pb.DeleteMapRequest, context: grpc.aio.ServicerContext
@@ -199,7 +200,7 @@ class PlaceRecognitionServicer(pb_grpc.PlaceRecognitionServicer):
             await self._run(call, "delete_map", self._recognizer.delete_map, request.map_id)
             return pb.DeleteMapResponse(map_id=request.map_id)
 
-        return await self._unary(context, "DeleteMap", handle)
+        return await self._one_reply(context, "DeleteMap", handle)
 
     # frames --------------------------------------------------------------------------------------
     async def IngestFrames(
@@ -248,7 +249,7 @@ class PlaceRecognitionServicer(pb_grpc.PlaceRecognitionServicer):
                 timing_ms=timing,
             )
 
-        return await self._unary(context, "IngestFrames", handle)
+        return await self._one_reply(context, "IngestFrames", handle)
 
     async def GetFrame(self, request: pb.GetFrameRequest, context: grpc.aio.ServicerContext) -> pb.FrameInfo:
         async def handle(call: _Call) -> pb.FrameInfo:
@@ -258,7 +259,7 @@ class PlaceRecognitionServicer(pb_grpc.PlaceRecognitionServicer):
             )
             return out.frame_info(request.map_id, meta)
 
-        return await self._unary(context, "GetFrame", handle)
+        return await self._one_reply(context, "GetFrame", handle)
 
     async def DeleteFrame(
         self, request: pb.DeleteFrameRequest, context: grpc.aio.ServicerContext
@@ -272,7 +273,7 @@ class PlaceRecognitionServicer(pb_grpc.PlaceRecognitionServicer):
                 map_id=request.map_id, frame_id=request.frame_id, map_version=version
             )
 
-        return await self._unary(context, "DeleteFrame", handle)
+        return await self._one_reply(context, "DeleteFrame", handle)
 
     # queries -------------------------------------------------------------------------------------
     async def _localize(self, call: _Call, request: pb.LocalizeRequest) -> pb.LocalizeResponse:
@@ -295,7 +296,7 @@ class PlaceRecognitionServicer(pb_grpc.PlaceRecognitionServicer):
     async def Localize(
         self, request: pb.LocalizeRequest, context: grpc.aio.ServicerContext
     ) -> pb.LocalizeResponse:
-        return await self._unary(context, "Localize", lambda call: self._localize(call, request))
+        return await self._one_reply(context, "Localize", lambda call: self._localize(call, request))
 
     async def LocalizeStream(
         self, request_iterator: AsyncIterator[pb.LocalizeRequest], context: grpc.aio.ServicerContext
