@@ -70,6 +70,7 @@ def localize_response(result: LocalizeResult, request_id: str = "") -> pb.Locali
         timing_ms=result.timing_ms,
         request_id=request_id,
         pose_candidate=result.pose_candidate or "",
+        reasons=list(result.reasons),
     )
     if result.pose_confidence is not None:
         message.pose_confidence = result.pose_confidence
@@ -95,6 +96,7 @@ def localize_response_dict(message: pb.LocalizeResponse) -> dict[str, Any]:
         "pose_confidence": message.pose_confidence if message.HasField("pose_confidence") else None,
         "inliers": message.inliers if message.HasField("inliers") else None,
         "pose_candidate": message.pose_candidate or None,
+        "reasons": list(message.reasons),
         "map_version": message.map_version,
         "timing_ms": dict(message.timing_ms),
     }

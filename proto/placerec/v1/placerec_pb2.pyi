@@ -231,7 +231,7 @@ class Match(_message.Message):
     def __init__(self, frame_id: _Optional[str] = ..., score: _Optional[float] = ..., global_score: _Optional[float] = ..., pose: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class LocalizeResponse(_message.Message):
-    __slots__ = ("status", "matches", "pose", "pose_confidence", "inliers", "map_version", "timing_ms", "request_id", "pose_candidate")
+    __slots__ = ("status", "matches", "pose", "pose_confidence", "inliers", "map_version", "timing_ms", "request_id", "pose_candidate", "reasons")
     class Status(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
         __slots__ = ()
         STATUS_UNSPECIFIED: _ClassVar[LocalizeResponse.Status]
@@ -256,6 +256,7 @@ class LocalizeResponse(_message.Message):
     TIMING_MS_FIELD_NUMBER: _ClassVar[int]
     REQUEST_ID_FIELD_NUMBER: _ClassVar[int]
     POSE_CANDIDATE_FIELD_NUMBER: _ClassVar[int]
+    REASONS_FIELD_NUMBER: _ClassVar[int]
     status: LocalizeResponse.Status
     matches: _containers.RepeatedCompositeFieldContainer[Match]
     pose: _containers.RepeatedScalarFieldContainer[float]
@@ -265,7 +266,8 @@ class LocalizeResponse(_message.Message):
     timing_ms: _containers.ScalarMap[str, float]
     request_id: str
     pose_candidate: str
-    def __init__(self, status: _Optional[_Union[LocalizeResponse.Status, str]] = ..., matches: _Optional[_Iterable[_Union[Match, _Mapping]]] = ..., pose: _Optional[_Iterable[float]] = ..., pose_confidence: _Optional[float] = ..., inliers: _Optional[int] = ..., map_version: _Optional[int] = ..., timing_ms: _Optional[_Mapping[str, float]] = ..., request_id: _Optional[str] = ..., pose_candidate: _Optional[str] = ...) -> None: ...
+    reasons: _containers.RepeatedScalarFieldContainer[str]
+    def __init__(self, status: _Optional[_Union[LocalizeResponse.Status, str]] = ..., matches: _Optional[_Iterable[_Union[Match, _Mapping]]] = ..., pose: _Optional[_Iterable[float]] = ..., pose_confidence: _Optional[float] = ..., inliers: _Optional[int] = ..., map_version: _Optional[int] = ..., timing_ms: _Optional[_Mapping[str, float]] = ..., request_id: _Optional[str] = ..., pose_candidate: _Optional[str] = ..., reasons: _Optional[_Iterable[str]] = ...) -> None: ...
 
 class ItemError(_message.Message):
     __slots__ = ("code", "message", "field")

@@ -78,3 +78,36 @@ def test_malformed_authorization_is_unauthenticated(value: str) -> None:
 )
 def test_status_codes_come_from_the_error_classes(error: ServiceError, code: str) -> None:
     assert status_code_of(error).name == code
+
+
+def test_localize_results_become_rest_shaped_json() -> None:
+    from service.grpc.result_messages import localize_response, localize_response_dict
+    from service.results import LocalizeResult, Match
+
+    pose = tuple(float(v) for v in range(16))
+    result = LocalizeResult(
+        status="NOT_LOCALIZED",
+        matches=[Match("a", 0.4, 0.9, pose)],
+        map_version=3,
+        timing_ms={"total": 12.5},
+        reasons=["inliers 4 < 8"],
+    )
+    wire = pb.LocalizeResponse.FromString(localize_response(result, "r1").SerializeToString())
+    assert localize_response_dict(wire) == {
+        "status": "NOT_LOCALIZED",
+        "matches": [{"frame_id": "a", "score": 0.4, "global_score": 0.9, "pose": list(pose)}],
+        "pose": None,
+        "pose_confidence": None,
+        "inliers": None,
+        "pose_candidate": None,
+        "reasons": ["inliers 4 < 8"],
+        "map_version": 3,
+        "timing_ms": {"total": 12.5},
+    }
+    assert wire.request_id == "r1"
+    located = LocalizeResult(
+        "LOCALIZED", [], 1, {}, pose=pose, pose_confidence=0.0, inliers=0, pose_candidate="a"
+    )
+    as_dict = localize_response_dict(localize_response(located))
+    # Zero confidence and zero inliers are values, not "absent".
+    assert (as_dict["pose"], as_dict["pose_confidence"], as_dict["inliers"]) == (list(pose), 0.0, 0)

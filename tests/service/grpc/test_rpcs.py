@@ -107,6 +107,8 @@ def test_localize_answers_with_matches_from_the_map(admin, corner_map) -> None:
     assert list(reply.matches[0].pose) == pytest.approx(list(top.pose))
     assert reply.map_version == corner_map.map_version
     assert {"decode", "preprocess", "embed", "search", "rerank", "total"} <= set(reply.timing_ms)
+    # NOT_LOCALIZED says why; LOCALIZED has nothing to explain.
+    assert bool(reply.reasons) == (reply.status == pb.LocalizeResponse.NOT_LOCALIZED)
 
 
 def test_localize_stream_answers_in_order_with_request_ids_and_item_errors(admin, corner_map) -> None:
