@@ -1,4 +1,5 @@
-"""Fixtures of the gRPC tests: a test-variant model folder and a real `placerec serve` process on 127.0.0.1.
+"""Fixtures of the gRPC tests: a real `placerec serve` process on 127.0.0.1 over the session's test-variant
+model folder (the `model_dir` fixture of tests/service/conftest.py).
 
 One server serves the whole session (starting one costs seconds on a loaded machine); it has API keys
 (grpc_harness.ADMIN, READER, WRITER), small limits so the limit errors are cheap to provoke, and a map
@@ -8,7 +9,6 @@ sys.path for the helper module.
 
 from __future__ import annotations
 
-import subprocess
 import sys
 from collections.abc import Iterator
 from pathlib import Path
@@ -26,26 +26,10 @@ from grpc_harness import (  # noqa: E402
     READER,
     WRITER,
     ServerProcess,
-    placerec_cli,
-    quiet_env,
     start_server,
     stop_server,
     write_foreign_map,
 )
-
-
-@pytest.fixture(scope="session")
-def model_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """An exported `test` variant (random weights, seed 0): what `placerec serve --model-dir` loads."""
-    out = tmp_path_factory.mktemp("grpc-model") / "model"
-    subprocess.run(
-        [*placerec_cli(), "export", "--variant", "test", "--random-init", "--seed", "0", "--out", str(out)],
-        check=True,
-        capture_output=True,
-        env=quiet_env(),
-        timeout=300,
-    )
-    return out
 
 
 @pytest.fixture(scope="session")
