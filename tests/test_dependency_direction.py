@@ -20,7 +20,7 @@ FORBIDDEN = {
     "proto": {"torch", "model", "service", "index"},
 }
 # service may use the numpy-only parts of model, nothing else
-SERVICE_ALLOWED_MODEL = ("model.geometry", "model.data.sources", "model.data.errors")
+SERVICE_ALLOWED_MODEL = ("model.geometry", "model.data.sources", "model.data.errors", "model.config_json")
 
 
 def _imports(path: Path) -> list[str]:
@@ -48,7 +48,14 @@ def test_static_imports_follow_the_dependency_direction(package: str) -> None:
 
 
 def test_serving_path_and_geometry_never_load_torch_at_run_time() -> None:
-    modules = ["service", "service.cli.app", "index", "model.geometry", "model.data.sources"]
+    modules = [
+        "service",
+        "service.cli.app",
+        "service.runtime",
+        "index",
+        "model.geometry",
+        "model.data.sources",
+    ]
     modules += [
         f"model.geometry.{p.stem}"
         for p in sorted((ROOT / "model/geometry").glob("*.py"))

@@ -1,11 +1,14 @@
-"""Export a CSCPRModel to two ONNX graphs with sidecars: a pipeline step `main(cfg) -> Path`.
+"""Export a CSCPRModel to a model folder (two ONNX graphs with sidecars): a pipeline step `main(cfg) -> Path`.
 
     main(ExportConfig(out_dir=Path("models/cpu"), variant="cpu"))          # random init (tests, benches)
     main(ExportConfig(out_dir=Path("models/cpu"), checkpoint=Path("runs/cpu/best.pt")))
+    export_model_dir(model, Path("models/cpu"))                              # an in-memory model
 
 writes out_dir/encoder.onnx, out_dir/reranker.onnx and their `.onnx.json` sidecars (model.export.sidecar)
-and returns out_dir. A graph whose sidecar already names this model's fingerprint and whose bytes match
-is left alone (force=True re-exports).
+and returns out_dir; from a checkpoint it also copies the checkpoint to out_dir/checkpoint.pt. The
+sidecars say `"trained": false` for a randomly initialised variant (its scores mean nothing). A graph
+whose sidecar already names this model's fingerprint and whose bytes match is left alone (force=True
+re-exports). service.runtime reads the folder (its package docstring describes the layout).
 
 Graphs (model.export.graphs): the TorchScript exporter (dynamo=False) at opset 17, weights embedded in
 the file (no external data; the paper model is ~120 MB, far below protobuf's 2 GB), constant folding on
@@ -20,6 +23,7 @@ from __future__ import annotations
 
 import logging
 import os
+import shutil
 import tempfile
 import warnings
 from dataclasses import dataclass
@@ -47,6 +51,7 @@ from model.export.graphs import (
 from model.export.onnx_fixes import inline_initializer_identities
 from model.export.samples import sample_inputs
 from model.export.sidecar import (
+    CHECKPOINT_FILE,
     ENCODER_FILE,
     FORMAT,
     FORMAT_VERSION,
@@ -70,9 +75,10 @@ class ExportConfig:
     """What to export and where.
 
     out_dir: folder of the two graphs and their sidecars (created).
-    checkpoint: a model.checkpoint file; or
+    checkpoint: a model.checkpoint file (copied to out_dir/checkpoint.pt); or
     variant: a registered model variant, randomly initialised with `seed` (tests and benchmarks only:
-        its scores mean nothing).
+        its scores mean nothing; the sidecars say "trained": false).
+    Exactly one of the two for main(); export_model_dir() takes the model itself and neither.
     opset: ONNX opset (17: LayerNormalization, ScatterElements with reduction).
     force: re-export even when the folder already holds this model's graphs.
     verify: run the graphs in ONNX Runtime on synthetic frames and compare them to torch.
@@ -89,15 +95,16 @@ class ExportConfig:
     tolerance: float = 1e-4
 
     def __post_init__(self) -> None:
-        if (self.checkpoint is None) == (self.variant is None):
-            raise ValueError("give exactly one of checkpoint and variant")
+        if self.checkpoint is not None and self.variant is not None:
+            raise ValueError("give one of checkpoint and variant, not both")
 
 
 def build_model(cfg: ExportConfig) -> tuple[CSCPRModel, dict[str, Any]]:
     """The model to export (eval mode) and the sidecar's "source" entry."""
     if cfg.checkpoint is not None:
         return read_checkpoint(cfg.checkpoint).build(), {"checkpoint": str(cfg.checkpoint), "variant": None}
-    assert cfg.variant is not None
+    if cfg.variant is None:
+        raise ValueError("give one of checkpoint and variant")
     torch.manual_seed(cfg.seed)
     model = CSCPRModel(get_variant(cfg.variant)).eval()
     return model, {"checkpoint": None, "variant": cfg.variant, "seed": cfg.seed}
@@ -165,6 +172,7 @@ def _sidecar(
     inputs: tuple[TensorSpec, ...],
     outputs: tuple[TensorSpec, ...],
     source: dict[str, Any],
+    trained: bool,
     opset: int,
     verification: dict[str, Any] | None,
 ) -> dict[str, Any]:
@@ -187,13 +195,19 @@ def _sidecar(
         "inputs": [s.to_dict() for s in inputs],
         "outputs": [s.to_dict() for s in outputs],
         "source": source,
+        "trained": trained,
         "producer": {"placerec": placerec_version, "torch": torch.__version__, "onnx": onnx.__version__},
         "verification": verification,
     }
 
 
 def export_encoder(
-    model: CSCPRModel, path: Path, fingerprint: str, source: dict[str, Any], cfg: ExportConfig
+    model: CSCPRModel,
+    path: Path,
+    fingerprint: str,
+    source: dict[str, Any],
+    trained: bool,
+    cfg: ExportConfig,
 ) -> Path:
     """Write the encoder graph (encoder + SCC + centre coordinates) and its sidecar to path."""
     inputs, outputs = encoder_input_specs(model), encoder_output_specs(model)
@@ -217,13 +231,20 @@ def export_encoder(
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
-    sidecar = _sidecar(model, "encoder", path, fingerprint, inputs, outputs, source, cfg.opset, verification)
+    sidecar = _sidecar(
+        model, "encoder", path, fingerprint, inputs, outputs, source, trained, cfg.opset, verification
+    )
     write_json_atomic(sidecar_path(path), sidecar)
     return path
 
 
 def export_reranker(
-    model: CSCPRModel, path: Path, fingerprint: str, source: dict[str, Any], cfg: ExportConfig
+    model: CSCPRModel,
+    path: Path,
+    fingerprint: str,
+    source: dict[str, Any],
+    trained: bool,
+    cfg: ExportConfig,
 ) -> Path:
     """Write the reranker graph (one query against N candidates) and its sidecar to path."""
     inputs, outputs = reranker_input_specs(model), reranker_output_specs(model)
@@ -248,7 +269,9 @@ def export_reranker(
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
-    sidecar = _sidecar(model, "reranker", path, fingerprint, inputs, outputs, source, cfg.opset, verification)
+    sidecar = _sidecar(
+        model, "reranker", path, fingerprint, inputs, outputs, source, trained, cfg.opset, verification
+    )
     write_json_atomic(sidecar_path(path), sidecar)
     return path
 
@@ -260,8 +283,13 @@ def _temp_path(path: Path) -> Path:
     return Path(tmp)
 
 
-def export_model(model: CSCPRModel, cfg: ExportConfig, source: dict[str, Any] | None = None) -> Path:
-    """Export `model` (whatever cfg.checkpoint / cfg.variant say) into cfg.out_dir; skips finished graphs."""
+def export_model(
+    model: CSCPRModel, cfg: ExportConfig, source: dict[str, Any] | None = None, trained: bool = True
+) -> Path:
+    """Export `model` (whatever cfg.checkpoint / cfg.variant say) into cfg.out_dir; skips finished graphs.
+
+    trained: written into both sidecars; False for a random initialisation.
+    """
     model = model.eval()
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -269,15 +297,56 @@ def export_model(model: CSCPRModel, cfg: ExportConfig, source: dict[str, Any] | 
     source = dict(source or {})
     for name, export in ((ENCODER_FILE, export_encoder), (RERANKER_FILE, export_reranker)):
         path = out / name
-        if not cfg.force and is_finished(path, fingerprint):
+        if not cfg.force and is_finished(path, fingerprint, trained):
             log.info("%s: already exported for model %s, skipped", path, fingerprint[:12])
             continue
         log.info("exporting %s", path)
-        export(model, path, fingerprint, source, cfg)
+        export(model, path, fingerprint, source, trained, cfg)
     return out
 
 
+def export_model_dir(
+    model: CSCPRModel,
+    out_dir: Path,
+    trained: bool = True,
+    checkpoint: Path | None = None,
+    force: bool = False,
+    verify: bool = True,
+) -> Path:
+    """Write `model` as a model folder (encoder.onnx, reranker.onnx, sidecars) into out_dir; returns it.
+
+    trained: False marks a random initialisation in the sidecars. checkpoint: the file the weights came
+    from, named in the sidecars and copied to out_dir/checkpoint.pt (it must hold this model: a
+    checkpoint whose fingerprint differs is refused).
+    """
+    cfg = ExportConfig(out_dir=Path(out_dir), force=force, verify=verify)
+    source: dict[str, Any] = {"checkpoint": None if checkpoint is None else str(checkpoint), "variant": None}
+    if checkpoint is not None:
+        stored = read_checkpoint(checkpoint).fingerprint
+        if stored != model_fingerprint(model.cfg, model.state_dict()):
+            raise ValueError(f"checkpoint {checkpoint} holds model {stored[:12]}, not the model exported")
+    out = export_model(model, cfg, source, trained)
+    if checkpoint is not None:
+        _copy_checkpoint(Path(checkpoint), out / CHECKPOINT_FILE)
+    return out
+
+
+def _copy_checkpoint(src: Path, dst: Path) -> None:
+    """Copy through a temp file and a rename, so a reader never sees half a checkpoint."""
+    if dst.exists() and dst.resolve() == src.resolve():
+        return
+    tmp = _temp_path(dst)
+    try:
+        shutil.copyfile(src, tmp)
+        os.replace(tmp, dst)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
 def main(cfg: ExportConfig) -> Path:
-    """Pipeline step: build the model named by cfg and export both graphs into cfg.out_dir (returned)."""
+    """Pipeline step: build the model named by cfg and export it as a model folder into cfg.out_dir."""
     model, source = build_model(cfg)
-    return export_model(model, cfg, source)
+    out = export_model(model, cfg, source, trained=cfg.checkpoint is not None)
+    if cfg.checkpoint is not None:
+        _copy_checkpoint(Path(cfg.checkpoint), out / CHECKPOINT_FILE)
+    return out

@@ -9,6 +9,7 @@
       "inputs":  [{"name": "points", "dtype": "float32", "shape": ["batch", 3000, 9]}, ...],
       "outputs": [{"name": "descriptor", "dtype": "float32", "shape": ["batch", 256]}, ...],
       "source": {"checkpoint": null | "<path>", "variant": null | "<name>", "seed": 0},
+      "trained": true | false (false: a random initialisation, for tests and benchmarks),
       "producer": {"placerec": "0.1.0", "torch": "...", "onnx": "..."},
       "verification": null | {"frames" | "candidates": n, "max_abs_diff": 1e-6, "tolerance": 1e-4}
     }
@@ -31,6 +32,7 @@ FORMAT = "placerec-onnx"
 FORMAT_VERSION = 1
 ENCODER_FILE = "encoder.onnx"
 RERANKER_FILE = "reranker.onnx"
+CHECKPOINT_FILE = "checkpoint.pt"
 SIDECAR_SUFFIX = ".json"
 
 
@@ -78,9 +80,12 @@ def read_sidecar(graph_path: Path) -> dict[str, Any] | None:
     return data
 
 
-def is_finished(graph_path: Path, fingerprint: str) -> bool:
-    """True when graph_path and its sidecar exist, the sidecar names `fingerprint`, and the bytes match."""
+def is_finished(graph_path: Path, fingerprint: str, trained: bool) -> bool:
+    """True when graph_path and its sidecar exist, the sidecar names `fingerprint` and `trained`, and the
+    bytes match."""
     data = read_sidecar(graph_path)
-    if data is None or data.get("fingerprint") != fingerprint or not graph_path.is_file():
+    if data is None or data.get("fingerprint") != fingerprint or data.get("trained") is not trained:
+        return False
+    if not graph_path.is_file():
         return False
     return data.get("file_sha256") == file_sha256(graph_path)

@@ -65,11 +65,15 @@ class SCC(nn.Module):
 
         q [B x H x P x d], q_c [B x H x M x d] -> (S [B x H x M x P] in (0, 1),
         S_hat [B x H x M x P]: S where the centre is the point's arg-max, else 0).
-        Ties in the arg-max (measure zero for real features) go to the lowest centre index.
+        The arg-max is taken on the logits alpha * cos, which order the centres as S does (beta is a
+        common shift and the sigmoid is increasing): float32 sigmoid rounds logits that differ by less
+        than its resolution (~6e-8, and far more once alpha grows in training) to one S, and which of
+        such ties torch and ONNX Runtime pick would then depend on their last bit. Ties of the logits
+        themselves (measure zero for real features) go to the lowest centre index.
         """
-        cos = F.normalize(q_c, dim=-1) @ F.normalize(q, dim=-1).transpose(-1, -2)
-        sim = torch.sigmoid(self.beta + self.alpha * cos)
-        best = sim.argmax(dim=-2, keepdim=True)  # [B x H x 1 x P]
+        logits = self.alpha * (F.normalize(q_c, dim=-1) @ F.normalize(q, dim=-1).transpose(-1, -2))
+        sim = torch.sigmoid(self.beta + logits)
+        best = logits.argmax(dim=-2, keepdim=True)  # [B x H x 1 x P]
         centres = torch.arange(sim.shape[-2], device=sim.device).view(1, 1, -1, 1)
         # A comparison with arange is a one-hot that exports to ONNX as Equal + Cast (no scatter).
         return sim, sim * (centres == best).to(sim.dtype)

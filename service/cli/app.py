@@ -11,12 +11,15 @@ import typer
 from service.cli import (
     batch_cmd,
     dataset_cmd,
+    eval_cmd,
+    export_cmd,
     ingest_cmd,
     localize_cmd,
     maps_cmd,
     preprocess_cmd,
     serve_cmd,
     sources_cmd,
+    train_cmd,
 )
 
 app = typer.Typer(
@@ -33,7 +36,10 @@ app.command("localize")(localize_cmd.localize)
 app.add_typer(maps_cmd.app, name="maps")
 app.command("batch")(batch_cmd.batch)
 app.command("sources")(sources_cmd.sources)
+app.command("export")(export_cmd.export)
 app.add_typer(dataset_cmd.app, name="dataset")
+app.command("train")(train_cmd.train)
+app.command("eval")(eval_cmd.evaluate)
 
 
 @app.command("version")
