@@ -9,6 +9,7 @@ from index import (
     InvalidMapName,
     InvalidRecord,
     MapBusy,
+    MapClosed,
     MapExists,
     MapNotFound,
     ModelMismatch,
@@ -32,7 +33,7 @@ def service_error(exc: StoreError) -> ServiceError:
         return InvalidInput(message, "map_id")
     if isinstance(exc, InvalidRecord):
         return InvalidInput(message, exc.field)
-    if isinstance(exc, MapNotFound):
+    if isinstance(exc, (MapNotFound, MapClosed)):  # closed: deleted while the request ran
         return NotFound(message, "map_id")
     if isinstance(exc, FrameNotFound):
         return NotFound(message, "frame_id")

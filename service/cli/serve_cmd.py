@@ -154,8 +154,8 @@ def serve(
     except (ModelLoadError, ServiceError) as exc:
         typer.echo(f"placerec: cannot start: {exc}", err=True)
         raise typer.Exit(code=2) from exc
-    except OSError as exc:
-        typer.echo(f"placerec: cannot bind: {exc}", err=True)
+    except OSError as exc:  # a port in use, an unwritable store folder...
+        typer.echo(f"placerec: cannot start: {exc}", err=True)
         raise typer.Exit(code=2) from exc
     except KeyboardInterrupt:
         pass

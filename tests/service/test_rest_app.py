@@ -306,3 +306,16 @@ def test_pose_of_a_stored_frame_is_its_stored_pose(client) -> None:
     assert no_pose["pose"] is None and "pose" not in no_pose["timing_ms"]
     strict = client.post("/v1/maps/posed/localize", json={**query_of(frames[0]), "rerank": False}).json()
     assert strict["status"] == "LOCALIZED" and strict["reasons"] == []
+
+
+def test_a_map_of_another_model_is_listed_but_not_served(make_app, tmp_path) -> None:
+    from index import MapConfig, MapStore
+
+    store = tmp_path / "foreign-store"
+    MapStore(store).create_map("old", MapConfig(model_fingerprint="another-model", descriptor_dim=8))
+    client = make_app(store=store)
+    listed = client.get("/v1/maps").json()["maps"]
+    assert [(m["map_id"], m["compatible"]) for m in listed] == [("old", False)]
+    _problem(client.post("/v1/maps/old/localize", json=query_of(synthetic_frame(0))), 409, "map_id")
+    _problem(client.post("/v1/maps/old/frames", json={"frames": [synthetic_frame(0)]}), 409, "map_id")
+    assert client.get("/v1/maps/old").json()["frame_count"] == 0
