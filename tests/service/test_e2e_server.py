@@ -118,6 +118,21 @@ def test_top_match_overlaps_the_query(server, sequence, served_model) -> None:
     )
 
 
+def test_an_oversized_body_is_refused_before_it_is_sent(server) -> None:
+    import socket
+    from urllib.parse import urlparse
+
+    where = urlparse(server.rest_url)
+    with socket.create_connection((where.hostname, where.port), timeout=10) as sock:
+        head = (
+            "POST /v1/maps/room/frames HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
+            f"Content-Length: {10**10}\r\n\r\n"
+        )
+        sock.sendall(head.encode())  # and not one byte of the 10 GB body
+        reply = sock.recv(65536).decode("latin-1")
+    assert reply.startswith("HTTP/1.1 413") and "application/problem+json" in reply
+
+
 def test_concurrent_ingest_and_localize_clients(server, sequence) -> None:
     url = server.rest_url
     assert httpx.post(f"{url}/v1/maps", json={"map_id": "busy"}).status_code == 201
