@@ -20,6 +20,7 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import functools
+import inspect
 import logging
 import time
 import uuid
@@ -83,6 +84,16 @@ class PlaceRecognitionServicer(pb_grpc.PlaceRecognitionServicer):
         self._metrics = metrics
         self._keys = api_keys
         self._window = max(1, stream_window)
+        # Recognizers that take `check(stage)` call it before each of their stages, so a deadline stops the
+        # work between stages instead of only being noticed when the call returns.
+        self._staged = {
+            name: "check" in inspect.signature(getattr(recognizer, name)).parameters
+            for name in ("ingest", "localize")
+        }
+
+    def _stage_checks(self, call: _Call, method: str) -> dict[str, Callable[[str], None]]:
+        """``{"check": ...}`` for a recognizer method that accepts it, else nothing."""
+        return {"check": call.deadline.check} if self._staged[method] and call.deadline.at is not None else {}
 
     # plumbing ------------------------------------------------------------------------------------
     def _begin(self, context: grpc.aio.ServicerContext, operation: str) -> _Call:
@@ -227,7 +238,14 @@ class PlaceRecognitionServicer(pb_grpc.PlaceRecognitionServicer):
                 if not message.frames:
                     continue
                 frames = [frame_from_proto(f) for f in message.frames]
-                result = await self._run(call, "ingest", self._recognizer.ingest, map_id, frames)
+                result = await self._run(
+                    call,
+                    "ingest",
+                    self._recognizer.ingest,
+                    map_id,
+                    frames,
+                    **self._stage_checks(call, "ingest"),
+                )
                 base = len(outcomes)
                 outcomes.extend(out.frame_outcome(o, base + k) for k, o in enumerate(result.outcomes))
                 version = result.map_version
@@ -290,6 +308,7 @@ class PlaceRecognitionServicer(pb_grpc.PlaceRecognitionServicer):
             top_k=request.top_k or None,
             rerank=request.rerank if request.HasField("rerank") else True,
             return_pose=request.return_pose if request.HasField("return_pose") else True,
+            **self._stage_checks(call, "localize"),
         )
         return out.localize_response(result, request.request_id)
 
