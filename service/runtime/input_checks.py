@@ -104,7 +104,8 @@ def as_centres(value: object, name: str, shape: tuple[int | None, ...]) -> np.nd
     ):
         want = _shape_text(["N" if w is None else w for w in shape])
         raise InputShapeError(f"{name} must be {want} for this model, got {_shape_text(value.shape)}")
-    array = np.ascontiguousarray(value, dtype=np.float32)
+    with np.errstate(over="ignore"):  # values beyond float32 become inf, refused just below
+        array = np.ascontiguousarray(value, dtype=np.float32)
     if not np.isfinite(array).all():
         raise NonFiniteInputError(f"{name} hold NaN or inf values")
     return array

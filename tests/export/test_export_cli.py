@@ -1,0 +1,85 @@
+"""`placerec export` as a user runs it (subprocess): a random-init variant and a checkpoint."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from service.runtime import ModelRuntime
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def placerec(*args: str) -> subprocess.CompletedProcess[str]:
+    cmd = [sys.executable, "-c", "from service.cli.app import main; main()", *args]
+    return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+
+
+@pytest.mark.slow
+def test_export_random_init_variant(tmp_path: Path) -> None:
+    out = tmp_path / "model"
+    done = placerec("export", "--variant", "test", "--random-init", "--seed", "0", "--out", str(out))
+    assert done.returncode == 0, done.stderr
+    summary = json.loads(done.stdout)
+    assert summary["trained"] is False and summary["model_name"] == "test"
+    assert summary["files"] == ["encoder.onnx", "encoder.onnx.json", "reranker.onnx", "reranker.onnx.json"]
+    sidecar = json.loads((out / "reranker.onnx.json").read_text())
+    assert sidecar["trained"] is False and sidecar["source"] == {
+        "checkpoint": None,
+        "variant": "test",
+        "seed": 0,
+    }
+    assert sidecar["verification"]["max_abs_diff"] < 1e-4
+    assert sidecar["config"]["name"] == "test"
+    runtime = ModelRuntime.from_dir(out)
+    assert runtime.fingerprint == summary["fingerprint"]
+    q = np.random.default_rng(0).normal(size=(100, runtime.centre_dim)).astype(np.float32)
+    for n in (1, 4):  # the candidate axis is dynamic
+        assert runtime.rerank(q, np.stack([q] * n)).shape == (n,)
+    # Same seed, same model: a second run finds the graphs done and leaves them alone.
+    mtime = (out / "encoder.onnx").stat().st_mtime_ns
+    again = placerec("export", "--variant", "test", "--random-init", "--seed", "0", "--out", str(out))
+    assert again.returncode == 0 and json.loads(again.stdout)["fingerprint"] == summary["fingerprint"]
+    assert (out / "encoder.onnx").stat().st_mtime_ns == mtime
+
+
+@pytest.mark.slow
+def test_export_checkpoint(tmp_path: Path) -> None:
+    import torch
+
+    from model.checkpoint import save_checkpoint
+    from model.cscpr import CSCPRModel
+    from model.variants import get_variant
+
+    torch.manual_seed(3)
+    ckpt = save_checkpoint(tmp_path / "best.pt", CSCPRModel(get_variant("test")), {"step": 7})
+    out = tmp_path / "model"
+    done = placerec("export", "--checkpoint", str(ckpt), "--out", str(out), "--no-verify")
+    assert done.returncode == 0, done.stderr
+    summary = json.loads(done.stdout)
+    assert summary["trained"] is True and "checkpoint.pt" in summary["files"]
+    assert (out / "checkpoint.pt").read_bytes() == ckpt.read_bytes()
+    from model.checkpoint import read_checkpoint
+
+    assert ModelRuntime.from_dir(out).fingerprint == read_checkpoint(ckpt).fingerprint
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--variant", "test"], "--random-init"),
+        (["--variant", "nope", "--random-init"], "unknown variant"),
+        ([], "exactly one of"),
+        (["--checkpoint", "missing.pt"], "not found"),
+    ],
+)
+def test_bad_arguments(tmp_path: Path, args: list[str], message: str) -> None:
+    done = placerec("export", *args, "--out", str(tmp_path / "m"))
+    assert done.returncode != 0
+    assert message in done.stderr + done.stdout
+    assert not (tmp_path / "m" / "encoder.onnx").exists()
