@@ -26,6 +26,7 @@ from service.rest.routes_frames import router as frames_router
 from service.rest.routes_localize import router as localize_router
 from service.rest.routes_maps import router as maps_router
 from service.rest.routes_ops import router as ops_router
+from service.rest.routes_points import router as points_router
 from service.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -86,6 +87,7 @@ def create_app(
     app.include_router(maps_router)
     app.include_router(frames_router)
     app.include_router(localize_router)
+    app.include_router(points_router)
     # Last added runs first: the access middleware sees (and ids) every response, the 413s included.
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
     app.add_middleware(AccessMiddleware, metrics=metrics)

@@ -319,3 +319,45 @@ def test_a_map_of_another_model_is_listed_but_not_served(make_app, tmp_path) -> 
     _problem(client.post("/v1/maps/old/localize", json=query_of(synthetic_frame(0))), 409, "map_id")
     _problem(client.post("/v1/maps/old/frames", json={"frames": [synthetic_frame(0)]}), 409, "map_id")
     assert client.get("/v1/maps/old").json()["frame_count"] == 0
+
+
+def _camera_cloud(seed: int) -> np.ndarray:
+    depth = synthetic_depth(seed).astype(np.float32) / 1000.0
+    v, u = np.nonzero(depth > 0)
+    z = depth[v, u]
+    return np.stack([(u - 79.5) / 525.0 * z, (v - 59.5) / 525.0 * z, z], axis=1).astype("<f4")
+
+
+def test_binary_points_form(client) -> None:
+    client.post("/v1/maps", json={"map_id": "raw"})
+    xyz = _camera_cloud(4)
+    rgb = np.full(xyz.shape, 200, np.uint8)
+    body = xyz.tobytes() + rgb.tobytes()
+    octet = {"content-type": "application/octet-stream"}
+    k = {"fx": 525.0, "fy": 525.0, "cx": 79.5, "cy": 59.5}
+    pose = ",".join(str(v) for v in np.eye(4).reshape(-1))
+    put = client.put("/v1/maps/raw/frames/r0/points", params={**k, "pose": pose}, content=body, headers=octet)
+    assert put.status_code == 200, put.text
+    assert put.json()["stored"] == 1
+    assert client.get("/v1/maps/raw/frames/r0").json()["intrinsics"]["width"] == 160
+    found = client.post(
+        "/v1/maps/raw/localize/points", params={**k, "rerank": "false"}, content=body, headers=octet
+    ).json()
+    assert found["matches"][0]["frame_id"] == "r0"
+    assert found["matches"][0]["global_score"] == pytest.approx(1.0, abs=1e-3)
+    plain = client.post(
+        "/v1/maps/raw/localize/points", params={**k, "colour": "none"}, content=xyz.tobytes(), headers=octet
+    )
+    assert plain.status_code == 200
+    _problem(
+        client.post("/v1/maps/raw/localize/points", params=k, content=body[:-1], headers=octet), 422, "body"
+    )
+    _problem(client.post("/v1/maps/raw/localize/points", params=k, content=body), 422, "content-type")
+    bad_pose = client.put(
+        "/v1/maps/raw/frames/r1/points", params={**k, "pose": "1,2"}, content=body, headers=octet
+    )
+    _problem(bad_pose, 422, "pose")
+    _problem(
+        client.post("/v1/maps/raw/localize/points", params={**k, "fx": 0}, content=body, headers=octet), 422
+    )
+    assert client.get("/v1/maps/raw").json()["frame_count"] == 1
