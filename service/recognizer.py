@@ -38,6 +38,7 @@ from model.geometry.registration import RejectionConfig
 from service.decode import DecodeLimits, decode_frame
 from service.errors import FailedPrecondition, InvalidInput, ServiceError, TooLarge, Unavailable
 from service.frames import DecodedPoints, FrameInput
+from service.map_refresher import MapRefresher
 from service.metrics import ServiceMetrics
 from service.pose_step import PoseStep
 from service.results import (
@@ -136,6 +137,17 @@ class Recognizer:
         self._maps: dict[str, Map] = {}
         self._lock = threading.Lock()
         self._dims = self._model_dims()
+        self._refresher: MapRefresher | None = None
+
+    def watch_store(self, interval_s: float) -> None:
+        """Pick up commits of other processes to the open maps every `interval_s` (see MapRefresher)."""
+        if self._refresher is None and interval_s > 0:
+            self._refresher = MapRefresher(self.store.root, self._open_maps, interval_s)
+            self._refresher.start()
+
+    def _open_maps(self) -> dict[str, Map]:
+        with self._lock:
+            return dict(self._maps)
 
     @classmethod
     def open(cls, settings: Settings, metrics: ServiceMetrics | None = None) -> Recognizer:
@@ -162,6 +174,7 @@ class Recognizer:
                 recognizer._map(name)
             except ServiceError as exc:  # a corrupt map must not keep the others from being served
                 log.error("map %r not served: %s", name, exc)
+        recognizer.watch_store(settings.refresh_interval_s)
         return recognizer
 
     def _model_dims(self) -> tuple[int, int, int]:
@@ -278,6 +291,8 @@ class Recognizer:
 
     def close(self) -> None:
         """Close every open map (writes index caches that are behind)."""
+        if self._refresher is not None:
+            self._refresher.stop()
         with self._lock:
             maps, self._maps = list(self._maps.values()), {}
         for m in maps:

@@ -75,6 +75,9 @@ class Settings(BaseSettings):
     pose_max_rmse: float | None = Field(
         0.03, description="Largest ICP point-to-plane rmse, metres (None: off)."
     )
+    refresh_interval_s: float = Field(
+        2.0, ge=0, description="Seconds between checks for other processes' commits to open maps (0: off)."
+    )
     verify: str = Field("lazy", description="Map verification at open: 'full' or 'lazy' (see index).")
     log_level: str = Field("info", description="Python logging level.")
 

@@ -177,6 +177,43 @@ def test_concurrent_ingest_and_localize_clients(server, sequence) -> None:
     assert busy["frame_count"] == counts["ingest"]
 
 
+def test_frames_written_by_another_process_are_served(server, server_env, shared_data: Path) -> None:
+    import subprocess
+
+    store, model, _ = server_env
+    before = httpx.get(f"{server.rest_url}/v1/maps/room").json()
+    cmd = [*server_process.placerec_cli(), "ingest", str(shared_data / "7scenes_layout/3dmatch_lounge")]
+    cmd += [
+        "--map",
+        "room",
+        "--source",
+        "7scenes",
+        "--limit",
+        "2",
+        "--store",
+        str(store),
+        "--model-dir",
+        str(model),
+    ]
+    done = subprocess.run(cmd, capture_output=True, text=True, env=server_process.quiet_env(), timeout=300)
+    assert done.returncode == 0, done.stderr
+    query = query_of(frame_body(sequence_frame(shared_data / "7scenes_layout/3dmatch_lounge", 0)))
+    deadline = time.monotonic() + 20
+    while True:
+        out = _localize(server.rest_url, query, rerank=False)
+        if out["map_version"] > before["version"] or time.monotonic() > deadline:
+            break
+        time.sleep(0.5)
+    assert out["map_version"] > before["version"], "the server never saw the other process's commit"
+    assert out["matches"][0]["frame_id"] == "frame-000000"
+
+
+def sequence_frame(path: Path, index: int):
+    from model.data.sources import open_source
+
+    return open_source("7scenes", path)[index]
+
+
 def test_the_map_survives_a_restart(server, server_env, sequence) -> None:
     store, model, root = server_env
     query = query_of(frame_body(sequence[QUERY_FRAMES[1]]))
