@@ -11,6 +11,7 @@ import typer
 from service.cli import (
     batch_cmd,
     dataset_cmd,
+    eval_cmd,
     export_cmd,
     ingest_cmd,
     localize_cmd,
@@ -18,6 +19,7 @@ from service.cli import (
     preprocess_cmd,
     serve_cmd,
     sources_cmd,
+    train_cmd,
 )
 
 app = typer.Typer(
@@ -36,6 +38,8 @@ app.command("batch")(batch_cmd.batch)
 app.command("sources")(sources_cmd.sources)
 app.command("export")(export_cmd.export)
 app.add_typer(dataset_cmd.app, name="dataset")
+app.command("train")(train_cmd.train)
+app.command("eval")(eval_cmd.evaluate)
 
 
 @app.command("version")
