@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -268,8 +269,10 @@ def main() -> None:
         )
         ready_s = time.perf_counter() - started
         try:
+            load_before = os.getloadavg()
             result = {
                 "benchmark": "localize over REST",
+                "cpus": os.cpu_count(),
                 "model": model_source,
                 "map_frames": args.frames,
                 "map_fill_s": round(fill_s, 2),
@@ -285,6 +288,11 @@ def main() -> None:
                 "ingest": ingest_rate(
                     server.rest_url, source_frames(*INGEST_SEQUENCE, args.ingest_frames, 3), args.batch
                 ),
+            }
+            # Other work on the machine inflates every figure: say how loaded it was.
+            result["load_average_1min"] = {
+                "before": round(load_before[0], 2),
+                "after": round(os.getloadavg()[0], 2),
             }
         finally:
             server_process.stop(server)
