@@ -85,14 +85,17 @@ class RecognizerConfig:
 
 
 class _Stopwatch:
-    """Milliseconds per named stage, accumulated."""
+    """Milliseconds per named stage, accumulated; `check(stage)` (e.g. a deadline) runs before each."""
 
-    def __init__(self) -> None:
+    def __init__(self, check: Callable[[str], None] | None = None) -> None:
         self.ms: dict[str, float] = {}
         self._start = time.perf_counter()
+        self._check = check
 
     @contextmanager
     def stage(self, name: str) -> Iterator[None]:
+        if self._check is not None:
+            self._check(name)
         start = time.perf_counter()
         try:
             yield
@@ -111,6 +114,10 @@ def _store_errors() -> Iterator[None]:
         yield
     except StoreError as exc:
         raise service_error(exc) from exc
+
+
+# What one frame of an ingest batch can be rejected for; anything else ends the whole request.
+_FRAME_ERRORS = (InvalidInput, TooLarge)
 
 
 def _pose16(pose: np.ndarray) -> tuple[float, ...]:
@@ -351,11 +358,15 @@ class Recognizer:
                     out.append(exc)
             return out
 
-    def ingest(self, map_id: str, frames: list[FrameInput]) -> IngestResult:
+    def ingest(
+        self, map_id: str, frames: list[FrameInput], check: Callable[[str], None] | None = None
+    ) -> IngestResult:
         """Add frames to a map in one commit; each frame is stored or rejected with the reason.
 
         A frame id already in the map is replaced. Raises NotFound (map), FailedPrecondition (another
-        model's map), TooLarge (more frames than allowed) for the request as a whole.
+        model's map), TooLarge (more frames than allowed) for the request as a whole. `check(stage)`
+        runs before every stage (a transport's deadline: what it raises ends the request, nothing is
+        written unless the store stage had begun).
         """
         if len(frames) > self.config.max_frames_per_request:
             raise TooLarge(
@@ -363,7 +374,7 @@ class Recognizer:
                 "frames",
             )
         m = self._serving_map(map_id)
-        watch = _Stopwatch()
+        watch = _Stopwatch(check)
         outcomes: list[IngestOutcome | None] = [None] * len(frames)
         pending: list[tuple[int, RGBDFrame | DecodedPoints, NetworkInput]] = []
         seen: set[str] = set()
@@ -378,7 +389,7 @@ class Recognizer:
                 seen.add(decoded.frame_id)
                 with watch.stage("preprocess"):
                     net = self._network_input(decoded)
-            except ServiceError as exc:
+            except _FRAME_ERRORS as exc:
                 outcomes[i] = IngestOutcome(frame.frame_id, False, exc.message, exc.field)
                 continue
             pending.append((i, decoded, net))
@@ -394,7 +405,7 @@ class Recognizer:
                     record = normalize_record(self._record(decoded, net, emb), m.config, m.name)
                 except StoreError as exc:
                     raise service_error(exc) from exc
-            except ServiceError as exc:
+            except _FRAME_ERRORS as exc:
                 outcomes[i] = IngestOutcome(decoded.frame_id, False, exc.message, exc.field)
                 continue
             records.append(record)
@@ -445,8 +456,12 @@ class Recognizer:
         top_k: int | None = None,
         rerank: bool = True,
         return_pose: bool = True,
+        check: Callable[[str], None] | None = None,
     ) -> LocalizeResult:
-        """Rank the map's frames by how well they match the query frame (see the module docstring)."""
+        """Rank the map's frames by how well they match the query frame (see the module docstring).
+
+        `check(stage)` runs before every stage (a transport's deadline); what it raises ends the query.
+        """
         top_n = self.config.top_n if top_n is None else int(top_n)
         top_k = self.config.top_k if top_k is None else int(top_k)
         if not 1 <= top_n <= self.config.max_top_n:
@@ -454,7 +469,7 @@ class Recognizer:
         if not 1 <= top_k <= top_n:
             raise InvalidInput(f"top_k must be in 1..top_n ({top_n}), got {top_k}", "top_k")
         m = self._serving_map(map_id)
-        watch = _Stopwatch()
+        watch = _Stopwatch(check)
         with watch.stage("decode"):
             decoded = decode_frame(query, self.config.limits)
         with watch.stage("preprocess"):
