@@ -1,19 +1,23 @@
-"""The authors' Mlp (Linear, GELU, Linear; dropout 0) and their Linear initialisation."""
+"""The authors' Mlp (Linear, GELU, Linear; their Dropout(0) is a no-op and left out) and their Linear
+initialisation. One implementation for the encoder and the rerankers."""
 
 from __future__ import annotations
 
 from torch import Tensor, nn
 
 
-def init_linear(linear: nn.Linear) -> None:
-    """trunc-normal(std 0.02) weights and zero bias: what the authors apply to every nn.Linear."""
-    nn.init.trunc_normal_(linear.weight, std=0.02)
+def init_linear(linear: nn.Linear, std: float = 0.02) -> None:
+    """trunc-normal(std) weights and zero bias: what the authors apply to every nn.Linear (std 0.02)."""
+    nn.init.trunc_normal_(linear.weight, std=std)
     if linear.bias is not None:
         nn.init.zeros_(linear.bias)
 
 
 class Mlp(nn.Module):
-    """x [... x Cin] -> Linear(Cin, hidden) -> GELU -> Linear(hidden, Cout) -> [... x Cout]."""
+    """x [... x Cin] -> Linear(Cin, hidden) -> exact (erf) GELU -> Linear(hidden, Cout) -> [... x Cout].
+
+    fc1 and fc2 are public: CSCC's fast path reads l_c's weights directly (spec 11.3).
+    """
 
     def __init__(self, in_channels: int, hidden: int, out_channels: int | None = None) -> None:
         super().__init__()

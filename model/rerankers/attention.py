@@ -24,9 +24,9 @@ import math
 import torch
 from torch import nn
 
+from model.networks.mlp import Mlp
 from model.rerankers.base import Reranker, gather_centres, init_linear_weights
 from model.rerankers.config import RerankerConfig
-from model.rerankers.mlp import Mlp
 
 
 class AttentionBlock(nn.Module):

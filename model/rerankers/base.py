@@ -8,6 +8,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from model.networks.mlp import init_linear
 from model.rerankers.config import RerankerConfig
 
 
@@ -17,9 +18,7 @@ def init_linear_weights(module: nn.Module, std: float) -> None:
     nothing until training moves the biases."""
     for m in module.modules():
         if isinstance(m, nn.Linear):
-            nn.init.trunc_normal_(m.weight, std=std)
-            if m.bias is not None:
-                nn.init.zeros_(m.bias)
+            init_linear(m, std)
 
 
 def gather_centres(points: torch.Tensor, centre_nbrs: torch.Tensor) -> torch.Tensor:

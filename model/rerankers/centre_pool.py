@@ -12,9 +12,9 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from model.networks.mlp import Mlp
 from model.rerankers.base import gather_centres, init_linear_weights
 from model.rerankers.config import RerankerConfig
-from model.rerankers.mlp import Mlp
 
 
 class CentreMeanPool(nn.Module):

@@ -41,10 +41,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from model.networks.mlp import Mlp
 from model.rerankers.base import init_linear_weights
 from model.rerankers.config import RerankerConfig
 from model.rerankers.cscc_fast import fast_features
-from model.rerankers.mlp import Mlp
 
 
 class CSCC(nn.Module):

@@ -18,9 +18,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from model.networks.mlp import Mlp
 from model.rerankers.base import init_linear_weights
 from model.rerankers.config import RerankerConfig
-from model.rerankers.mlp import Mlp
 
 
 class UncorrelatedCSCC(nn.Module):

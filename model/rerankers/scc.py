@@ -24,10 +24,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from model.networks.mlp import Mlp
+from model.networks.norms import CloudGroupNorm
 from model.rerankers.base import gather_centres, init_linear_weights
 from model.rerankers.config import RerankerConfig
-from model.rerankers.group_norm import FrameGroupNorm
-from model.rerankers.mlp import Mlp
 
 
 class SCC(nn.Module):
@@ -39,8 +39,8 @@ class SCC(nn.Module):
         width = cfg.centre_dim
         self.q = nn.Linear(cfg.dense_dim, width)
         self.v = nn.Linear(cfg.dense_dim, width)
-        self.q_norm = FrameGroupNorm(width, cfg.norm_eps)
-        self.v_norm = FrameGroupNorm(width, cfg.norm_eps)
+        self.q_norm = CloudGroupNorm(width, eps=cfg.norm_eps)  # GroupNorm(1) over the frame's P x C values
+        self.v_norm = CloudGroupNorm(width, eps=cfg.norm_eps)
         self.alpha = nn.Parameter(torch.ones(1))
         self.beta = nn.Parameter(torch.zeros(1))
         self.mlp = Mlp(width, cfg.mlp_hidden, width)

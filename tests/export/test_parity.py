@@ -2,6 +2,12 @@
 
 Each variant is exported once per session (module fixture) with perturbed weights; the paper variant
 (30 M parameters) is marked slow. The graphs run through service.runtime, as in serving.
+
+Tolerance 1e-4 on every output, with two exemptions where the function itself is discontinuous and
+float32 rounding (ONNX Runtime's and torch's differ in the last bits) picks one of two exact answers:
+a centre that an SCC arg-max gives a point to when the point's two best centres are within 1e-5 of a
+tie, and a candidate whose CSCC top-k is within 1e-5 of a tie at its boundary. Each exemption is
+computed from the torch model, so an export error elsewhere, or in many places, still fails the test.
 """
 
 from __future__ import annotations
@@ -16,6 +22,7 @@ from model.batch import collate
 from model.cscpr import CSCPRModel
 from model.export import export_model_dir
 from model.geometry.preprocess import preprocess_frame
+from model.rerankers.cscc import CSCC
 from model.rerankers.scc import SCC
 from model.variants import VARIANTS, get_variant
 from service.runtime import ModelRuntime
@@ -60,6 +67,22 @@ def near_tie_centres(model: CSCPRModel, batch: dict[str, torch.Tensor], margin: 
     return [set(best[b, :, :, :].permute(0, 2, 1)[near[b]].flatten().tolist()) for b in range(near.shape[0])]
 
 
+def near_tie_candidates(
+    model: CSCPRModel, query: np.ndarray, candidates: np.ndarray, margin: float
+) -> set[int]:
+    """Candidates for which CSCC's top-k is within `margin` of a tie at its boundary (in some head, the
+    max_matches-th and the next best logits alpha * cos differ by less than margin): there rounding
+    decides which pair is kept, both choices exact, and the score moves by ~1 / max_matches."""
+    pair = getattr(model.reranker, "pair", None)
+    if not isinstance(pair, CSCC) or pair.max_matches >= query.shape[0] ** 2:
+        return set()
+    with torch.inference_mode():
+        logits = pair.match_logits(torch.from_numpy(query)[None], torch.from_numpy(candidates)[None])
+        top = logits.topk(pair.max_matches + 1, dim=-1).values  # [1 x N x H x K+1]
+    gap = (top[..., -2] - top[..., -1]).amin(dim=-1)[0]  # [N]
+    return set(np.flatnonzero(gap.numpy() < margin).tolist())
+
+
 @pytest.mark.data
 def test_encoder_and_reranker_match_torch_on_real_frames(exported, real_frames) -> None:
     model, runtime = exported
@@ -99,9 +122,13 @@ def test_encoder_and_reranker_match_torch_on_real_frames(exported, real_frames) 
     with torch.inference_mode():
         ref = model.rerank(torch.from_numpy(got[0].centres), torch.from_numpy(candidates)).numpy()
     assert scores.shape == (5,) and scores.dtype == np.float32
-    assert float(np.abs(scores - ref).max()) < TOLERANCE
+    differing = set(np.flatnonzero(np.abs(scores - ref) >= TOLERANCE).tolist())
+    assert differing <= near_tie_candidates(model, got[0].centres, candidates, 1e-5), (scores, ref)
+    assert len(differing) <= 1
     assert np.ptp(ref) > 1e-5, "perturbed weights should give candidates different scores"
-    assert float(np.abs(runtime.rerank(got[0].centres, candidates[:1]) - ref[:1]).max()) < TOLERANCE
+    k = min(set(range(5)) - differing)
+    one = runtime.rerank(got[0].centres, candidates[k : k + 1])
+    assert float(np.abs(one - ref[k : k + 1]).max()) < TOLERANCE
 
 
 def test_sidecars_describe_the_export(exported) -> None:

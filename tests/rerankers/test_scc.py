@@ -7,8 +7,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from model.networks.norms import CloudGroupNorm
 from model.rerankers import RerankerConfig
-from model.rerankers.group_norm import FrameGroupNorm
 from model.rerankers.scc import SCC
 
 
@@ -17,7 +17,7 @@ def reference_scc(scc: SCC, tap: torch.Tensor, nbrs: torch.Tensor) -> torch.Tens
     out = []
     for f, e in zip(tap, nbrs, strict=True):
 
-        def branch(lin: nn.Linear, norm: FrameGroupNorm, x: torch.Tensor = f) -> torch.Tensor:
+        def branch(lin: nn.Linear, norm: CloudGroupNorm, x: torch.Tensor = f) -> torch.Tensor:
             y = F.leaky_relu(lin(x), 0.2)  # [P x W]
             return F.group_norm(y.T.unsqueeze(0), 1, norm.weight, norm.bias, norm.eps)[0].T
 
@@ -93,7 +93,7 @@ def test_frames_are_independent(rr) -> None:
 
 
 def test_frame_group_norm_is_groupnorm_1(rr) -> None:
-    norm = rr.randomize(FrameGroupNorm(6))
+    norm = rr.randomize(CloudGroupNorm(6))
     x = torch.randn(2, 9, 6, dtype=torch.float64) * 3 + 1
     norm = norm.double()
     ref = F.group_norm(x.transpose(1, 2), 1, norm.weight, norm.bias, norm.eps).transpose(1, 2)
