@@ -2,10 +2,12 @@
 
 Every RPC follows the same steps: read the API key from metadata and authorize it for the map and access
 it needs (service.auth), check the client's deadline, run the synchronous recognizer call in the shared
-thread pool (the event loop never blocks on decoding or inference), check the deadline again (a result
-that would arrive late becomes DEADLINE_EXCEEDED rather than wasted work), and map a `ServiceError` to
-its status code by the class's `grpc_code`. Anything else is a server fault: logged with the request id,
-answered INTERNAL without internals.
+thread pool (the event loop never blocks on decoding or inference) with the deadline check passed in as
+`check(stage)` (the recognizer runs it before each of its stages, so work stops between decode,
+preprocess, embed, search, rerank, pose and store once the deadline passes), wait no longer than the
+deadline, check it again (a result that would arrive late becomes DEADLINE_EXCEEDED), and map a
+`ServiceError` to its status code by the class's `grpc_code`. Anything else is a server fault: logged
+with the request id, answered INTERNAL without internals.
 
 Streams:
 - IngestFrames commits each message's frames as it arrives (one recognizer call per message; a map has
@@ -20,7 +22,6 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import functools
-import inspect
 import logging
 import time
 import uuid
@@ -84,16 +85,6 @@ class PlaceRecognitionServicer(pb_grpc.PlaceRecognitionServicer):
         self._metrics = metrics
         self._keys = api_keys
         self._window = max(1, stream_window)
-        # Recognizers that take `check(stage)` call it before each of their stages, so a deadline stops the
-        # work between stages instead of only being noticed when the call returns.
-        self._staged = {
-            name: "check" in inspect.signature(getattr(recognizer, name)).parameters
-            for name in ("ingest", "localize")
-        }
-
-    def _stage_checks(self, call: _Call, method: str) -> dict[str, Callable[[str], None]]:
-        """``{"check": ...}`` for a recognizer method that accepts it, else nothing."""
-        return {"check": call.deadline.check} if self._staged[method] and call.deadline.at is not None else {}
 
     # plumbing ------------------------------------------------------------------------------------
     def _begin(self, context: grpc.aio.ServicerContext, operation: str) -> _Call:
@@ -238,13 +229,9 @@ class PlaceRecognitionServicer(pb_grpc.PlaceRecognitionServicer):
                 if not message.frames:
                     continue
                 frames = [frame_from_proto(f) for f in message.frames]
+                # check: the recognizer runs the deadline check before each of its stages.
                 result = await self._run(
-                    call,
-                    "ingest",
-                    self._recognizer.ingest,
-                    map_id,
-                    frames,
-                    **self._stage_checks(call, "ingest"),
+                    call, "ingest", self._recognizer.ingest, map_id, frames, check=call.deadline.check
                 )
                 base = len(outcomes)
                 outcomes.extend(out.frame_outcome(o, base + k) for k, o in enumerate(result.outcomes))
@@ -308,7 +295,7 @@ class PlaceRecognitionServicer(pb_grpc.PlaceRecognitionServicer):
             top_k=request.top_k or None,
             rerank=request.rerank if request.HasField("rerank") else True,
             return_pose=request.return_pose if request.HasField("return_pose") else True,
-            **self._stage_checks(call, "localize"),
+            check=call.deadline.check,
         )
         return out.localize_response(result, request.request_id)
 
