@@ -307,3 +307,35 @@ def test_a_stream_past_its_deadline_ends_with_deadline_exceeded(grpc_server, adm
     assert len(answered) < 200
     line = grpc_server.wait_for_log(r"grpc LocalizeStream request_id=deadline-probe-2 code=")
     assert "code=DEADLINE_EXCEEDED" in line, line
+
+
+def _answered_localizes(rest_url: str) -> float:
+    """placerec_localize_status_total summed over statuses: queries the recognizer finished."""
+    import httpx
+
+    text = httpx.get(f"{rest_url}/metrics", timeout=30).text
+    return sum(
+        float(line.rsplit(" ", 1)[1])
+        for line in text.splitlines()
+        if line.startswith("placerec_localize_status_total{")
+    )
+
+
+def test_a_query_past_its_deadline_stops_between_stages(grpc_server, admin, errors_map) -> None:
+    import time
+
+    before = _answered_localizes(grpc_server.rest_url)
+    with pytest.raises(grpc.RpcError) as info:
+        admin.stub.Localize(
+            pb.LocalizeRequest(map_id="errs", frame=corner_frame(pose=False)),
+            metadata=admin.metadata,
+            timeout=0.02,
+        )
+    assert _code(info) == grpc.StatusCode.DEADLINE_EXCEEDED
+    time.sleep(2.0)  # long enough for an unstopped localize to finish in its worker thread and be counted
+    assert _answered_localizes(grpc_server.rest_url) == before
+    # A query with time to spare is still answered and counted.
+    admin.stub.Localize(
+        pb.LocalizeRequest(map_id="errs", frame=corner_frame(pose=False)), metadata=admin.metadata, timeout=60
+    )
+    assert _answered_localizes(grpc_server.rest_url) == before + 1
