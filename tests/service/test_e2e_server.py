@@ -208,6 +208,34 @@ def test_frames_written_by_another_process_are_served(server, server_env, shared
     assert out["matches"][0]["frame_id"] == "frame-000000"
 
 
+def test_cli_commands_over_rest(server, shared_data: Path) -> None:
+    import json
+    import subprocess
+
+    lounge = str(shared_data / "7scenes_layout/3dmatch_lounge")
+    url = ["--url", server.rest_url]
+
+    def run(*args: str) -> subprocess.CompletedProcess:
+        cmd = [*server_process.placerec_cli(), *args]
+        return subprocess.run(
+            cmd, capture_output=True, text=True, env=server_process.quiet_env(), timeout=300
+        )
+
+    ingested = run("ingest", lounge, "--map", "lounge", "--source", "7scenes", "--limit", "3", "--json", *url)
+    assert ingested.returncode == 0, ingested.stderr
+    assert json.loads(ingested.stdout)["stored"] == 3
+    found = run("localize", lounge, "--map", "lounge", "--source", "7scenes", "--index", "4", "--json", *url)
+    assert found.returncode == 0, found.stderr
+    assert len(json.loads(found.stdout)["matches"]) == 3
+    listed = json.loads(run("maps", "list", "--json", *url).stdout)["maps"]
+    assert "lounge" in [m["map_id"] for m in listed]
+    missing = run("maps", "show", "nope", "--json", *url)
+    assert missing.returncode == 3 and "404" in json.loads(missing.stdout)["error"]
+    assert run("maps", "delete", "lounge", *url).returncode == 0
+    unreachable = run("maps", "list", "--url", "http://127.0.0.1:9", "--json")
+    assert unreachable.returncode == 3
+
+
 def sequence_frame(path: Path, index: int):
     from model.data.sources import open_source
 
