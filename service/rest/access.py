@@ -8,6 +8,7 @@ import time
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from service.metrics import ServiceMetrics
+from service.rest.problems import problem_response
 from service.rest.request_id import HEADER, bind_request_id, choose_request_id, reset_request_id
 
 log = logging.getLogger("placerec.access")
@@ -32,10 +33,12 @@ class AccessMiddleware:
         token = bind_request_id(request_id)
         start = time.perf_counter()
         status = 500
+        started = False
 
         async def send_with_id(message: Message) -> None:
-            nonlocal status
+            nonlocal status, started
             if message["type"] == "http.response.start":
+                started = True
                 status = int(message["status"])
                 headers = [(k, v) for k, v in message.get("headers", []) if k.lower() != HEADER.encode()]
                 headers.append((HEADER.encode(), request_id.encode()))
@@ -43,7 +46,21 @@ class AccessMiddleware:
             await send(message)
 
         try:
-            await self.app(scope, receive, send_with_id)
+            try:
+                await self.app(scope, receive, send_with_id)
+            except Exception:
+                # A defect: answer it here, inside the request's context, so the 500 problem carries
+                # the request id (header and body) that the log line below names.
+                log.exception("unexpected error on %s %s", scope.get("method", "-"), scope.get("path", "-"))
+                if started:
+                    raise
+                response = problem_response(
+                    500,
+                    "internal error; the request id is in the server log",
+                    slug="internal",
+                    instance=scope["path"],
+                )
+                await response(scope, receive, send_with_id)
         finally:
             seconds = time.perf_counter() - start
             route = scope.get("route")

@@ -361,3 +361,17 @@ def test_binary_points_form(client) -> None:
         client.post("/v1/maps/raw/localize/points", params={**k, "fx": 0}, content=body, headers=octet), 422
     )
     assert client.get("/v1/maps/raw").json()["frame_count"] == 1
+
+
+def test_an_unexpected_fault_is_a_500_problem_with_the_request_id(client, monkeypatch) -> None:
+    client.post("/v1/maps", json={"map_id": "office"})
+    recognizer = client.app.state.ctx.recognizer
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("simulated defect")
+
+    monkeypatch.setattr(recognizer, "describe_map", broken)
+    response = client.get("/v1/maps/office", headers={"X-Request-ID": "fault-1"})
+    problem = _problem(response, 500)
+    assert problem["request_id"] == "fault-1" and "simulated" not in problem["detail"]
+    assert response.headers["x-request-id"] == "fault-1"
