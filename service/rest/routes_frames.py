@@ -58,14 +58,14 @@ async def ingest_frames(map_id: str, body: IngestRequest, request: Request, ctx:
     return out
 
 
-@router.get("/{frame_id}", response_model=FrameOut, name="get_frame", responses=ERRORS)
+@router.get("/{frame_id:path}", response_model=FrameOut, name="get_frame", responses=ERRORS)
 async def get_frame(map_id: str, frame_id: str, request: Request, ctx: Ctx) -> FrameOut:
     """A stored frame's pose, intrinsics, timestamp and model fingerprint."""
     authorize(request, map_id, "read")
     return frame_out(await ctx.call(ctx.require_recognizer().get_frame, map_id, frame_id))
 
 
-@router.delete("/{frame_id}", response_model=DeletedOut, name="delete_frame", responses=ERRORS)
+@router.delete("/{frame_id:path}", response_model=DeletedOut, name="delete_frame", responses=ERRORS)
 async def delete_frame(map_id: str, frame_id: str, request: Request, ctx: Ctx) -> DeletedOut:
     """Delete one frame; returns the new map version."""
     authorize(request, map_id, "write")

@@ -67,7 +67,7 @@ def _pose(text: str) -> tuple[float, ...]:
 
 
 @router.put(
-    "/frames/{frame_id}/points",
+    "/frames/{frame_id:path}/points",
     response_model=IngestOut,
     name="ingest_points",
     responses=ERRORS,

@@ -375,3 +375,23 @@ def test_an_unexpected_fault_is_a_500_problem_with_the_request_id(client, monkey
     problem = _problem(response, 500)
     assert problem["request_id"] == "fault-1" and "simulated" not in problem["detail"]
     assert response.headers["x-request-id"] == "fault-1"
+
+
+def test_frame_ids_with_slashes_work_in_paths(client) -> None:
+    # TUM frame ids are file paths such as "depth/1305031102.160407.png".
+    client.post("/v1/maps", json={"map_id": "tum"})
+    fid = "depth/1305031102.160407.png"
+    assert (
+        client.post("/v1/maps/tum/frames", json={"frames": [synthetic_frame(0, fid)]}).json()["stored"] == 1
+    )
+    assert client.get(f"/v1/maps/tum/frames/{fid}").json()["frame_id"] == fid
+    xyz = _camera_cloud(1)
+    octet = {"content-type": "application/octet-stream"}
+    params = {"fx": 525.0, "fy": 525.0, "cx": 79.5, "cy": 59.5, "colour": "none"}
+    params["pose"] = ",".join(str(v) for v in np.eye(4).reshape(-1))
+    put = client.put(
+        "/v1/maps/tum/frames/depth/2.png/points", params=params, content=xyz.tobytes(), headers=octet
+    )
+    assert put.status_code == 200 and put.json()["frames"][0]["frame_id"] == "depth/2.png"
+    assert client.delete(f"/v1/maps/tum/frames/{fid}").status_code == 200
+    _problem(client.get(f"/v1/maps/tum/frames/{fid}"), 404, "frame_id")
