@@ -52,12 +52,13 @@ def _query(
     if source is not None:
         if source_path is None:
             raise BatchInputError("--source needs the dataset folder as the argument")
-        queries = from_source(source, source_path)
-        if not 0 <= index < queries.count:
-            raise BatchInputError(f"--index {index} is outside 0..{queries.count - 1}")
-        for i, query in enumerate(queries.frames):
-            if i == index:
-                return query.frame
+        # Every stride-th frame from 0: with stride = index the second one is frame `index`, and only
+        # the frames taken are decoded.
+        queries = from_source(source, source_path, stride=max(index, 1), limit=2 if index else 1)
+        frames = list(queries.frames)
+        if len(frames) < (2 if index else 1):
+            raise BatchInputError(f"--index {index} is past the last frame of {source_path}")
+        return frames[-1].frame
     if intrinsics is None:
         raise BatchInputError("--depth needs --intrinsics fx,fy,cx,cy")
     try:
