@@ -15,6 +15,7 @@ from torch import Tensor, nn
 from model.networks.gather import neighbour_reduce
 from model.networks.mlp import Mlp, init_linear
 from model.networks.norms import CloudGroupNorm
+from model.networks.unit_vectors import l2_normalize
 
 
 def hard_assignment(logits: Tensor) -> tuple[Tensor, Tensor]:
@@ -58,8 +59,8 @@ class ContextCluster(nn.Module):
         # S = sigmoid(beta + alpha cos) is increasing in alpha cos, so the arg-max centre is found on
         # alpha cos and the sigmoid is taken of the N winners only: S itself [M x N] is never built.
         # The layout is [points x centres] (S transposed) so the arg-max reduces the last axis.
-        q_hat = F.normalize(q, dim=-1) * self.alpha  # alpha scales N x D values instead of N x M
-        logits = torch.matmul(q_hat, F.normalize(q_c, dim=-1).transpose(2, 3))  # alpha cos [B x H x N x M]
+        q_hat = l2_normalize(q) * self.alpha  # alpha scales N x D values instead of N x M
+        logits = torch.matmul(q_hat, l2_normalize(q_c).transpose(2, 3))  # alpha cos [B x H x N x M]
         best, top = hard_assignment(logits)  # [B x H x N] each
         s_best = torch.sigmoid(self.beta + top).unsqueeze(-1)  # S-hat[m*(n), n] [B x H x N x 1]
 

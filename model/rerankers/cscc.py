@@ -38,10 +38,10 @@ the 8 x 500 x 128 GELUs per candidate, both of which the exact function needs.
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from model.networks.mlp import Mlp
+from model.networks.unit_vectors import l2_normalize
 from model.rerankers.base import init_linear_weights
 from model.rerankers.config import RerankerConfig
 from model.rerankers.cscc_fast import fast_features
@@ -76,8 +76,8 @@ class CSCC(nn.Module):
         alpha2 scales the M_q normalised query centres rather than the M_q*M_d cosines.
         """
         heads, d = self.heads, self.head_dim
-        qn = self.alpha * F.normalize(query.unflatten(-1, (heads, d)), dim=-1).transpose(1, 2)
-        cn = F.normalize(candidates.unflatten(-1, (heads, d)), dim=-1).permute(0, 1, 3, 4, 2)
+        qn = self.alpha * l2_normalize(query.unflatten(-1, (heads, d))).transpose(1, 2)
+        cn = l2_normalize(candidates.unflatten(-1, (heads, d))).permute(0, 1, 3, 4, 2)
         return (qn.unsqueeze(1) @ cn).flatten(-2)  # [B x 1 x H x M_q x d] @ [B x N x H x d x M_d]
 
     def top_pairs(self, logits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -26,6 +26,7 @@ from torch import nn
 
 from model.networks.mlp import Mlp
 from model.networks.norms import CloudGroupNorm
+from model.networks.unit_vectors import l2_normalize
 from model.rerankers.base import gather_centres, init_linear_weights
 from model.rerankers.config import RerankerConfig
 
@@ -71,7 +72,7 @@ class SCC(nn.Module):
         such ties torch and ONNX Runtime pick would then depend on their last bit. Ties of the logits
         themselves (measure zero for real features) go to the lowest centre index.
         """
-        logits = self.alpha * (F.normalize(q_c, dim=-1) @ F.normalize(q, dim=-1).transpose(-1, -2))
+        logits = self.alpha * (l2_normalize(q_c) @ l2_normalize(q).transpose(-1, -2))
         sim = torch.sigmoid(self.beta + logits)
         best = logits.argmax(dim=-2, keepdim=True)  # [B x H x 1 x P]
         centres = torch.arange(sim.shape[-2], device=sim.device).view(1, 1, -1, 1)
