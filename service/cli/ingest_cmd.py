@@ -15,12 +15,13 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import sys
 import time
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
 from service.cli.targets import EXIT_BAD_INPUT, EXIT_OK, EXIT_SOME_REJECTED, TargetError, open_target
 
@@ -70,29 +71,34 @@ def ingest(
                 raise
             target.create_map(map_id)
         pending = []
-        done = 0
+        progress = Progress(
+            TextColumn("ingest {task.fields[map]}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("{task.fields[stored]} stored"),
+            TimeRemainingColumn(),
+            console=Console(stderr=True),
+            disable=as_json,
+        )
+        task = progress.add_task("ingest", total=queries.count, map=map_id, stored=0)
 
         def flush() -> None:
-            nonlocal stored, version, done
+            nonlocal stored, version
             if not pending:
                 return
             result = target.ingest(map_id, pending)
             stored += result["stored"]
             version = result["map_version"] or version
             rejected.extend(f for f in result["frames"] if not f["stored"])
-            done += len(pending)
+            progress.update(task, advance=len(pending), stored=stored)
             pending.clear()
-            if not as_json:
-                print(
-                    f"\r{done}/{queries.count} frames, {stored} stored", end="", file=sys.stderr, flush=True
-                )
 
-        for query in queries.frames:
-            pose = query.known_pose
-            pending.append(dataclasses.replace(query.frame, pose=pose))
-            if len(pending) >= batch:
-                flush()
-        flush()
+        with progress:
+            for query in queries.frames:
+                pending.append(dataclasses.replace(query.frame, pose=query.known_pose))
+                if len(pending) >= batch:
+                    flush()
+            flush()
     except TargetError as exc:
         _fail(str(exc), exc.exit_code, as_json)
     finally:
@@ -112,7 +118,6 @@ def ingest(
     if as_json:
         typer.echo(json.dumps(summary))
     else:
-        print(file=sys.stderr)
         typer.echo(
             f"{stored} of {total} frames stored in map {map_id!r} (version {version}), "
             f"{summary['frames_per_s']} frames/s"
