@@ -33,7 +33,7 @@ def export(
         bool, typer.Option(help="Compare ONNX Runtime with torch on synthetic frames while exporting.")
     ] = True,
 ) -> None:
-    """Export a trained checkpoint, or an untrained variant, to ONNX with sidecars; print the sidecar."""
+    """Export a trained checkpoint, or an untrained variant, to a model folder; print a JSON summary."""
     if (checkpoint is None) == (variant is None):
         raise typer.BadParameter("give exactly one of --checkpoint and --variant")
     if variant is not None and not random_init:
