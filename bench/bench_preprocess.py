@@ -1,8 +1,14 @@
-"""Per-stage latency of frame preprocessing on one core: `python bench/bench_preprocess.py [--repeats N]`.
+"""Per-stage latency of frame preprocessing on one core.
+
+    python bench/bench_preprocess.py [--repeats N] [--code CHECKOUT]
 
 Loads the first frame of TUM fr1/xyz from the shared data (PLACEREC_SHARED_DATA or ../shared/data)
 when it is there, else renders a synthetic 640x480 room corner with a box, and prints the median
-milliseconds of each stage and of the whole preprocess_frame call.
+milliseconds of each stage and of the whole preprocess_frame call: wall clock and this thread's CPU
+time (on a loaded machine the wall clock includes time spent waiting for a core; CPU time does not).
+
+--code CHECKOUT times the model.geometry of another checkout (e.g. a `git worktree` of an older
+commit) with this same script, so that before/after figures come from identical stages and frame.
 """
 
 from __future__ import annotations
@@ -28,7 +34,15 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+def _code_root(argv: list[str]) -> Path:
+    """The checkout whose model package is timed: --code CHECKOUT, else the one holding this script."""
+    if "--code" in argv[:-1]:
+        return Path(argv[argv.index("--code") + 1]).resolve()
+    return Path(__file__).resolve().parents[1]
+
+
+sys.path.insert(0, str(_code_root(sys.argv[1:])))
 
 from model.geometry.frame import Intrinsics, RGBDFrame  # noqa: E402
 from model.geometry.normals import estimate_normals  # noqa: E402
@@ -90,26 +104,38 @@ def synthetic_frame(height: int = 480, width: int = 640) -> RGBDFrame:
     return RGBDFrame("synthetic", depth, 1000.0, TUM_FR1, colour)
 
 
-def timings_ms(fn: Callable[[], object], repeats: int) -> tuple[float, float]:
-    """(median, min) wall time of fn() in milliseconds after one warm-up call."""
+def timings_ms(fn: Callable[[], object], repeats: int) -> tuple[float, float, float]:
+    """(median wall, min wall, median thread CPU) milliseconds of fn() after one warm-up call."""
     fn()
-    times = []
+    wall, cpu = [], []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.thread_time()
         fn()
-        times.append((time.perf_counter() - start) * 1e3)
-    return statistics.median(times), min(times)
+        cpu.append((time.thread_time() - start_cpu) * 1e3)
+        wall.append((time.perf_counter() - start) * 1e3)
+    return statistics.median(wall), min(wall), statistics.median(cpu)
+
+
+def parse_args(argv: list[str]) -> int:
+    """The repeat count from [--repeats N] [--code CHECKOUT] (--code is read before the imports)."""
+    # Two options; a parser library would be more code than the script needs.
+    repeats = 30
+    rest = list(argv)
+    while rest:
+        if len(rest) >= 2 and rest[0] == "--repeats" and rest[1].isdigit():
+            repeats = int(rest[1])
+        elif len(rest) >= 2 and rest[0] == "--code":
+            pass
+        else:
+            raise SystemExit("usage: python bench/bench_preprocess.py [--repeats N] [--code CHECKOUT]")
+        rest = rest[2:]
+    return repeats
 
 
 def main(argv: list[str] | None = None) -> None:
     """Run the benchmark and print one line per stage."""
     argv = sys.argv[1:] if argv is None else argv
-    repeats = 30
-    if argv:
-        # The one option this script has; a parser library would be more code than the script needs.
-        if len(argv) != 2 or argv[0] != "--repeats" or not argv[1].isdigit():
-            raise SystemExit("usage: python bench/bench_preprocess.py [--repeats N]")
-        repeats = int(argv[1])
+    repeats = parse_args(argv)
     cfg = PreprocessConfig()
     frame, source = load_frame()
     height, width = frame.shape
@@ -147,10 +173,12 @@ def main(argv: list[str] | None = None) -> None:
         f"frame: {source}, {width}x{height}, stride {stride} -> {cloud.xyz.shape[0]} points, "
         f"voxel {voxel:.4f} m -> {vox_xyz.shape[0]} distinct -> {cfg.num_points}"
     )
-    print(f"{repeats} repeats, 1 thread: median (min) ms")
+    print(f"code: {Path(sys.modules[preprocess_frame.__module__].__file__).parents[2]}")
+    print(f"{repeats} repeats, 1 thread: median wall ms (min wall), median thread CPU ms")
     for name, fn in stages.items():
-        median, fastest = timings_ms(fn, repeats)
-        print(f"  {name:34s} {median:7.2f} ({fastest:6.2f})")
+        median, fastest, cpu = timings_ms(fn, repeats)
+        print(f"  {name:34s} {median:7.2f} ({fastest:6.2f})  cpu {cpu:7.2f}")
+    print(f"load average: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 
 if __name__ == "__main__":

@@ -79,10 +79,15 @@ def estimate_normals(
     centres = points if at is None else points[np.asarray(at, dtype=np.int64)]
     k = min(k, n)
     _, nbr = cKDTree(points).query(centres, k=k)
-    patches = points[nbr.reshape(centres.shape[0], k)]
-    patches -= patches.mean(axis=1, keepdims=True)
-    # A batched matmul; einsum takes a slow non-BLAS path for this contraction.
-    cov = patches.transpose(0, 2, 1) @ patches
+    # Axis-major patches [3 x M x k]: the six products then run over contiguous rows, which beats a
+    # batched [M x k x 3] matmul (3x3 results are too small for BLAS to pay off).
+    patches = np.ascontiguousarray(points.T)[:, nbr.reshape(centres.shape[0], k)]
+    patches -= patches.mean(axis=2, keepdims=True)
+    cov = np.empty((centres.shape[0], 3, 3))
+    for i in range(3):
+        for j in range(i, 3):
+            cov[:, i, j] = np.einsum("nk,nk->n", patches[i], patches[j])
+            cov[:, j, i] = cov[:, i, j]
     normals = smallest_eigenvectors(cov)
     to_view = np.asarray(viewpoint, dtype=np.float64)[None, :] - centres
     flip = np.einsum("ni,ni->n", normals, to_view) < 0

@@ -95,19 +95,22 @@ def depth_to_points(
     stride > 1 keeps every stride-th pixel in both directions (a cheap pre-filter before voxelisation).
     Returns CameraPoints with xyz [N x 3] float32, rgb [N x 3] float32 in [0,1], pixels [N x 2] int32.
     """
-    metres = depth_to_metres(depth, depth_scale)
-    height, width = metres.shape
+    if depth.ndim != 2:
+        raise GeometryError(f"depth must be a 2-D image, got shape {depth.shape}")
+    height, width = depth.shape
+    # Subsample the raw image before converting it: every later step is per pixel, so this is the same
+    # result for stride^2 times less work.
+    metres = depth_to_metres(depth[::stride, ::stride] if stride > 1 else depth, depth_scale)
     ray_x, ray_y = _normalised_rays(height, width, intrinsics)
-    if stride > 1:
-        metres = metres[::stride, ::stride]
-        ray_x = ray_x[::stride, ::stride]
-        ray_y = ray_y[::stride, ::stride]
+    # One row / column of the ray grids is enough: x/z depends on u only, y/z on v only.
+    ray_u = ray_x[0, ::stride]
+    ray_v = ray_y[::stride, 0]
     valid = (metres > min_range) & (metres <= max_range)
     vs, us = np.nonzero(valid)
     z = metres[vs, us]
     xyz = np.empty((z.shape[0], 3), dtype=np.float32)
-    xyz[:, 0] = ray_x[vs, us] * z
-    xyz[:, 1] = ray_y[vs, us] * z
+    np.multiply(ray_u[us], z, out=xyz[:, 0])
+    np.multiply(ray_v[vs], z, out=xyz[:, 1])
     xyz[:, 2] = z
     pixels = np.stack([us * stride, vs * stride], axis=1).astype(np.int32)
     if color is None:

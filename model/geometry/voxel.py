@@ -31,11 +31,42 @@ def voxel_keys(xyz: np.ndarray, voxel_size: float) -> np.ndarray:
     return (cells[0] * int(dims[1]) + cells[1]) * int(dims[2]) + cells[2]
 
 
+# Up to this many cells (bytes of a bool grid), occupancy is marked in a dense grid instead of sorting
+# the keys: O(N) instead of O(N log N), and a VGA frame's grid at ~3 cm has well under a million cells.
+_DENSE_GRID_MAX_CELLS = 1 << 23
+
+
+def _voxel_groups(keys: np.ndarray) -> tuple[np.ndarray, int]:
+    """(group [N] int64, M): each key's rank among the M distinct keys of keys [N] int64 (ascending)."""
+    span = int(keys.max()) + 1
+    if span <= max(_DENSE_GRID_MAX_CELLS, 8 * keys.shape[0]):
+        occupied = np.zeros(span, dtype=bool)
+        occupied[keys] = True
+        cells = np.flatnonzero(occupied)
+        rank = np.empty(span, dtype=np.int64)
+        rank[cells] = np.arange(cells.shape[0])
+        return rank[keys], int(cells.shape[0])
+    order = np.argsort(keys)
+    sorted_keys = keys[order]
+    is_first = np.empty(sorted_keys.shape[0], dtype=bool)
+    is_first[0] = True
+    np.not_equal(sorted_keys[1:], sorted_keys[:-1], out=is_first[1:])
+    group = np.empty(keys.shape[0], dtype=np.int64)
+    group[order] = np.cumsum(is_first) - 1
+    return group, int(group[order[-1]]) + 1
+
+
 def count_voxels(xyz: np.ndarray, voxel_size: float) -> int:
     """Number of occupied voxels of xyz [N x 3] at voxel_size metres (cheaper than downsampling)."""
-    keys = np.sort(voxel_keys(xyz, voxel_size))
+    keys = voxel_keys(xyz, voxel_size)
     if keys.shape[0] == 0:
         return 0
+    span = int(keys.max()) + 1
+    if span <= max(_DENSE_GRID_MAX_CELLS, 8 * keys.shape[0]):
+        occupied = np.zeros(span, dtype=bool)
+        occupied[keys] = True
+        return int(np.count_nonzero(occupied))
+    keys = np.sort(keys)
     return int(np.count_nonzero(keys[1:] != keys[:-1])) + 1
 
 
@@ -50,14 +81,7 @@ def voxel_downsample(xyz: np.ndarray, rgb: np.ndarray, voxel_size: float) -> tup
     keys = voxel_keys(xyz, voxel_size)
     if keys.shape[0] == 0:
         return np.empty((0, 3), np.float32), np.empty((0, 3), np.float32)
-    order = np.argsort(keys)
-    sorted_keys = keys[order]
-    is_first = np.empty(sorted_keys.shape[0], dtype=bool)
-    is_first[0] = True
-    np.not_equal(sorted_keys[1:], sorted_keys[:-1], out=is_first[1:])
-    group = np.empty(keys.shape[0], dtype=np.int64)
-    group[order] = np.cumsum(is_first) - 1
-    num_voxels = int(group.max()) + 1
+    group, num_voxels = _voxel_groups(keys)
     # bincount accumulates in input order and in float64, so the means do not depend on which
     # (unstable, platform-specific) sort numpy used, only on the input.
     counts = np.bincount(group, minlength=num_voxels).astype(np.float64)

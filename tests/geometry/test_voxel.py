@@ -104,3 +104,24 @@ def test_fix_point_count_too_little_geometry() -> None:
     with pytest.raises(TooLittleGeometryError):
         fixed_count_indices(0, 3000, min_points=0)
     assert fix_point_count(xyz, xyz, 3000, min_points=299)[0].shape == (3000, 3)
+
+
+@pytest.mark.parametrize("extent", [1.0, 4000.0])
+def test_dense_grid_and_sorted_keys_agree_with_unique(extent: float) -> None:
+    # 1 m at 1 cm is 10^6 cells (occupancy marked in a dense grid); 4 km spans ~10^16 (keys sorted).
+    rng = np.random.default_rng(3)
+    xyz = rng.uniform(0.0, 1.0, size=(5000, 3)).astype(np.float32)
+    xyz[::2] *= np.float32(extent)
+    rgb = rng.uniform(size=xyz.shape).astype(np.float32)
+    keys = voxel_keys(xyz, 0.01)
+    unique, group = np.unique(keys, return_inverse=True)
+    assert count_voxels(xyz, 0.01) == unique.shape[0]
+    out_xyz, out_rgb = voxel_downsample(xyz, rgb, 0.01)
+    counts = np.bincount(group)
+    for c in range(3):
+        np.testing.assert_array_equal(
+            out_xyz[:, c], (np.bincount(group, weights=xyz[:, c]) / counts).astype(np.float32)
+        )
+        np.testing.assert_array_equal(
+            out_rgb[:, c], (np.bincount(group, weights=rgb[:, c]) / counts).astype(np.float32)
+        )
