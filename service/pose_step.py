@@ -18,7 +18,6 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from index import FrameRecord
 from model.geometry.preprocess import NetworkInput
 from model.geometry.registration import (
     FrameGeometry,
@@ -47,6 +46,21 @@ class PoseOutcome:
     timing_ms: dict[str, float] = field(default_factory=dict)
 
 
+@dataclass(frozen=True, eq=False)
+class PoseCandidate:
+    """A stored match as the pose stage needs it (its camera frame; arrays as the store returns them).
+
+    centres [M x C] float16, centre_xyz [M x 3] float32, points [P x 9] float16 (xyz, normal, rgb),
+    pose [4 x 4] float64 camera->map.
+    """
+
+    frame_id: str
+    centres: np.ndarray
+    centre_xyz: np.ndarray
+    points: np.ndarray
+    pose: np.ndarray
+
+
 @dataclass(frozen=True)
 class PoseStep:
     """Pose estimation over the top `candidates` matches, and the decision."""
@@ -55,13 +69,13 @@ class PoseStep:
     rejection: RejectionConfig = field(default_factory=RejectionConfig)
     candidates: int = 1
 
-    def estimate(self, net: NetworkInput, emb: Embedding, records: list[FrameRecord]) -> PoseOutcome:
-        """The query's pose from `records` (best match first; the first `candidates` are used)."""
+    def estimate(self, net: NetworkInput, emb: Embedding, matches: list[PoseCandidate]) -> PoseOutcome:
+        """The query's pose from `matches` (best first; the first `candidates` are used)."""
         start = time.perf_counter()
         query = FrameGeometry(
             centre_xyz=emb.centre_xyz, centre_features=emb.centres, points=net.xyz, normals=net.normals
         )
-        chosen = records[: max(1, self.candidates)]
+        chosen = matches[: max(1, self.candidates)]
         candidates = [
             FrameGeometry(
                 centre_xyz=r.centre_xyz,

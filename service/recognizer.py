@@ -40,7 +40,7 @@ from service.errors import FailedPrecondition, InvalidInput, ServiceError, TooLa
 from service.frames import DecodedPoints, FrameInput
 from service.map_refresher import MapRefresher
 from service.metrics import ServiceMetrics
-from service.pose_step import PoseStep
+from service.pose_step import PoseCandidate, PoseStep
 from service.results import (
     LOCALIZED,
     NOT_LOCALIZED,
@@ -317,6 +317,11 @@ class Recognizer:
             raise InvalidInput(f"{field}: {exc}", field) from exc
         except GeometryError as exc:
             raise InvalidInput(f"{field}: {exc}", field) from exc
+        except (ValueError, ArithmeticError) as exc:
+            # Preprocessing is a pure function of the client's frame, so a numeric failure inside it is
+            # the frame's extreme values (still logged: the geometry code should reject them by name).
+            log.warning("preprocessing failed on a client frame", exc_info=True)
+            raise InvalidInput(f"{field}: the frame cannot be preprocessed ({exc})", field) from exc
 
     def _embed(self, net: NetworkInput) -> Embedding:
         try:
@@ -493,17 +498,30 @@ class Recognizer:
                     dtype=np.float64,
                 )
         order = np.argsort(-scores, kind="stable")[:top_k]
-        with _store_errors():
-            records = view.get_frames([ids[i] for i in order]) if len(order) else []
+        top_ids = [ids[i] for i in order]
+        # Poses (and stored points, for the pose stage) of the matches only: no descriptors or centres.
+        with watch.stage("fetch"), _store_errors():
+            geometry = view.fetch_geometry(top_ids) if top_ids else None
         matches = [
-            Match(ids[i], float(scores[i]), float(global_scores[i]), _pose16(r.pose))
-            for i, r in zip(order, records, strict=True)
+            Match(fid, float(scores[i]), float(global_scores[i]), _pose16(geometry.poses[j]))
+            for j, (i, fid) in enumerate(zip(order, top_ids, strict=True))
         ]
         threshold = self.config.localize_threshold if rerank else self.config.global_threshold
         pose = None
-        if return_pose and records:
+        if return_pose and geometry is not None:
             with watch.stage("pose"):
-                pose = self.pose_step.estimate(net, emb, records)
+                count = min(self.pose_step.candidates, len(top_ids))
+                if rerank:
+                    feats, xyz = centres.centres[order[:count]], centres.centre_xyz[order[:count]]
+                else:
+                    with _store_errors():
+                        fetched = view.fetch_centres(top_ids[:count])
+                    feats, xyz = fetched.centres, fetched.centre_xyz
+                candidates = [
+                    PoseCandidate(top_ids[j], feats[j], xyz[j], geometry.points[j], geometry.poses[j])
+                    for j in range(count)
+                ]
+                pose = self.pose_step.estimate(net, emb, candidates)
         localized, reasons = self.pose_step.decide(
             score=matches[0].score if matches else None,
             global_score=matches[0].global_score if matches else None,

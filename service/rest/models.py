@@ -173,7 +173,7 @@ class LocalizeOut(BaseModel):
     reasons: list[str] = Field(default_factory=list, description="Why NOT_LOCALIZED: the failed criteria.")
     map_version: int
     timing_ms: dict[str, float] = Field(
-        description="Milliseconds per stage: decode, preprocess, embed, search, rerank, pose, total."
+        description="Milliseconds per stage: decode, preprocess, embed, search, rerank, fetch (the matches' stored poses and points), pose, total."
     )
 
 

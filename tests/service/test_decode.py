@@ -60,6 +60,8 @@ def test_points_decode_with_uint8_or_float_colour() -> None:
         ({"intrinsics": (0.0, 1.0, 1.0, 1.0)}, "intrinsics.fx", InvalidInput),
         ({"intrinsics": (1.0, -1.0, 1.0, 1.0)}, "intrinsics.fy", InvalidInput),
         ({"intrinsics": (1.0, 1.0, float("inf"), 1.0)}, "intrinsics.cx", InvalidInput),
+        ({"intrinsics": (1e-40, 1e-40, 1.0, 1.0)}, "intrinsics.fx", InvalidInput),  # overflows x = u / fx
+        ({"intrinsics": (525.0, 525.0, 1.0, -1e30)}, "intrinsics.cy", InvalidInput),
         ({"pose": (1.0,) * 16}, "pose", InvalidInput),
         ({"pose": (1.0,) * 15}, "pose", InvalidInput),
         ({"pose": tuple(np.diag([2.0, 2.0, 2.0, 1.0]).reshape(-1))}, "pose", InvalidInput),  # scaled
