@@ -34,11 +34,14 @@ from model.training.frame_table import FrameTable
 class EvalConfig:
     """max_k: Recall@1..max_k of global retrieval; rerank_top: candidates reranked (R = 20, spec 7);
     database: "dominating" (spec 7) or "all" (every keyframe, leave one out; see protocol.py).
+    max_queries: score a seeded random subset of the queries (every method on the same ones).
     geometric: run the FPFH + RANSAC baseline (its points: pyramid level `geometric_level`)."""
 
     max_k: int = 20
     rerank_top: int = 20
     database: str = "dominating"
+    max_queries: int | None = None
+    seed: int = 0
     geometric: bool = True
     geometric_level: int = 1
     geometric_cfg: GeometricConfig = field(default_factory=GeometricConfig)
@@ -98,6 +101,8 @@ def evaluate(
     out_dir = Path(out_dir)
     timings: dict[str, float] = {}
     proto = build_protocol(table, query_scenes, database_scenes, cfg.database)
+    all_queries = len(proto.queries)
+    proto = proto.subset(cfg.max_queries, cfg.seed)
     if len(proto.queries) == 0 or len(proto.database) == 0:
         raise ValueError(
             f"nothing to evaluate: {len(proto.queries)} queries, {len(proto.database)} database frames"
@@ -161,6 +166,7 @@ def evaluate(
     return {
         "protocol": {
             "queries": int(len(proto.queries)),
+            "queries_before_subset": int(all_queries),
             "database": int(n_db),
             "rerank_top": int(r),
             "database_kind": cfg.database,

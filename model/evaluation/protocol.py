@@ -34,6 +34,18 @@ class Protocol:
     gt_strict: tuple[np.ndarray, ...]
     gt_loose: tuple[np.ndarray, ...]
 
+    def subset(self, max_queries: int | None, seed: int = 0) -> Protocol:
+        """The protocol with a seeded random subset of at most max_queries queries (database unchanged)."""
+        if max_queries is None or max_queries >= len(self.queries):
+            return self
+        keep = np.sort(np.random.default_rng(seed).choice(len(self.queries), max_queries, replace=False))
+        return Protocol(
+            queries=self.queries[keep],
+            database=self.database,
+            gt_strict=tuple(self.gt_strict[k] for k in keep),
+            gt_loose=tuple(self.gt_loose[k] for k in keep),
+        )
+
     def scored(self, gt: str) -> np.ndarray:
         """[Q'] indices into queries whose GT of kind gt ("strict" or "loose") is non-empty."""
         sets = self.gt_strict if gt == "strict" else self.gt_loose

@@ -46,6 +46,8 @@ class TrainConfig:
     frames). lr -> lr_min: cosine per step. max_minutes: wall-clock budget of this invocation (None: none).
     max_steps: stop (as the budget does, with a checkpoint) once the run has made this many steps in all.
     val_every: epochs between validation recalls (0: only at the end of a stage).
+    bn_batches: training-like batches whose BatchNorm statistics are averaged before validation, mining
+    and the checkpoints meant for use (model.training.batch_norm).
     """
 
     recipe: Recipe = "joint"
@@ -61,6 +63,7 @@ class TrainConfig:
     val_every: int = 1
     log_every: int = 10
     checkpoint_minutes: float = 5.0
+    bn_batches: int = 12
     sampling: SamplingConfig = field(default_factory=SamplingConfig)
     mining: MiningConfig = field(default_factory=MiningConfig)
     loss: GlobalLossConfig = field(default_factory=GlobalLossConfig)

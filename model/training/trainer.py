@@ -3,9 +3,11 @@
     result = train(model_cfg, train_cfg, data, out_dir, val=val_set)
 
 Run folder (out_dir):
-    last.pt        checkpoint (model.checkpoint format: carries the ModelConfig) of the latest step
+    last.pt        checkpoint (model.checkpoint format: carries the ModelConfig) of the latest step, with the
+                   training model's running BatchNorm statistics (what --resume continues from)
     best.pt        checkpoint with the best validation Recall@1 of the final stage (reranked R@1 when the
-                   stage trains the reranker, global R@1 otherwise); = last.pt when there is no val set
+                   stage trains the reranker, global R@1 otherwise), with precise BatchNorm statistics
+                   (batch_norm.py); the final model when there is no val set. The one to ship.
     best_global.pt two_stage only: the best stage-1 checkpoint (stage 2 starts from it)
     state.pt       optimiser, stage, epoch, step, mined pools: what --resume needs beside last.pt
     log.jsonl      one JSON object per event (step means, validation, mining, checkpoints)
@@ -35,6 +37,7 @@ from model.checkpoint import read_checkpoint, save_checkpoint
 from model.config_json import config_to_dict
 from model.cscpr import CSCPRModel
 from model.training.augment import augment_points
+from model.training.batch_norm import recalibrated
 from model.training.config import TrainConfig
 from model.training.embedding import embed_frames
 from model.training.frame_table import FrameTable
@@ -249,11 +252,29 @@ class Trainer:
         self.log.write("resume", total_step=self.state.total_step, stage=self.state.stage)
 
     # ---- validation --------------------------------------------------------------------------------
+    def _precise(self, stage: str, epoch: int) -> CSCPRModel:
+        """A copy of the model with recomputed BatchNorm statistics (batch_norm.py), from training-like
+        batches drawn with their own seeded generator (the training draws are untouched)."""
+        rng = _rng(self.cfg, stage, epoch, 4_000_000 + self.state.step_in_epoch)
+
+        def make_batch(_: int) -> dict[str, torch.Tensor]:
+            queries = rng.choice(self.sampler.queries, size=self.cfg.batch_size)
+            frames = [f for q in queries for f in self.sampler.sample(int(q), rng).frames]
+            return {k: torch.from_numpy(v) for k, v in self.table.batch(frames).items()}
+
+        return recalibrated(self.model, self.cfg.bn_batches, make_batch)
+
+    def _usable(self, stage: str) -> CSCPRModel:
+        """The model as used for validation, mining and checkpoints meant for use: with precise BN
+        statistics once the encoder trains; the training model itself in the reranker stage."""
+        return self.model if stage == "rerank" else self._precise(stage, self.state.epoch)
+
     def _validate(self, stage: str) -> None:
         if self.val is None:
             return
         started = time.perf_counter()
-        result = validate(self.model, self.val, rerank=stage != "global")
+        usable = self._usable(stage)
+        result = validate(usable, self.val, rerank=stage != "global")
         self.log.write(
             "val",
             stage=stage,
@@ -268,10 +289,10 @@ class Trainer:
         if stage == "global" and len(self.stages) > 1:
             if metric >= self.state.best_global:
                 self.state.best_global = metric
-                save_checkpoint(self.out / "best_global.pt", self.model, self._meta({"val": result}))
+                save_checkpoint(self.out / "best_global.pt", usable, self._meta({"val": result}))
         elif metric >= self.state.best:
             self.state.best = metric
-            save_checkpoint(self.out / "best.pt", self.model, self._meta({"val": result}))
+            save_checkpoint(self.out / "best.pt", usable, self._meta({"val": result}))
 
     # ---- global / joint steps ----------------------------------------------------------------------
     def _mine(self, stage: str, epoch: int) -> None:
@@ -279,7 +300,7 @@ class Trainer:
         queries = self.sampler.epoch(_rng(self.cfg, stage, epoch, 1_000_000))
         rng = _rng(self.cfg, stage, epoch, 2_000_000)
         frames = mining_frames(self.sampler, queries, self.cfg.mining, rng)
-        desc = embed_frames(self.model, self.table, frames).descriptor
+        desc = embed_frames(self._precise(stage, epoch), self.table, frames).descriptor
         pools = mine_pools(self.sampler, queries, frames, desc, self.cfg.mining, rng)
         self.sampler.set_pools(pools)
         self.state.pools = {k: v.tolist() for k, v in pools.items()}
@@ -412,6 +433,11 @@ class Trainer:
             best = self.out / "best_global.pt"
             if best.is_file():
                 self.model.load_state_dict(read_checkpoint(best).state_dict, strict=True)
+            else:
+                # no validation: the last stage-1 weights, with precise statistics for the frozen encoder
+                self.model.load_state_dict(
+                    self._precise("global", self.state.epoch).state_dict(), strict=True
+                )
         self.optimizer = self._optimizer(stage)
 
     def run(self, budget: _Budget) -> bool:
@@ -577,7 +603,7 @@ def train(
         trainer.save_last()
     best = out_dir / "best.pt"
     if not best.is_file():
-        save_checkpoint(best, trainer.model, trainer._meta({"val": None}))
+        save_checkpoint(best, trainer._usable(trainer.state.stage), trainer._meta({"val": None}))
     trainer.log.write(
         "end",
         stopped_by_budget=stopped,

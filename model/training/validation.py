@@ -26,15 +26,7 @@ class ValidationSet:
         """All scenes of table as queries and database; max_queries keeps a seeded random subset of the
         queries (the database stays whole), so a validation costs a bounded number of encoder passes."""
         scenes = list(range(len(table.scenes)))
-        proto = build_protocol(table, scenes, scenes)
-        if max_queries is not None and max_queries < len(proto.queries):
-            keep = np.sort(np.random.default_rng(seed).choice(len(proto.queries), max_queries, replace=False))
-            proto = Protocol(
-                queries=proto.queries[keep],
-                database=proto.database,
-                gt_strict=tuple(proto.gt_strict[k] for k in keep),
-                gt_loose=tuple(proto.gt_loose[k] for k in keep),
-            )
+        proto = build_protocol(table, scenes, scenes).subset(max_queries, seed)
         return ValidationSet(table, proto)
 
 

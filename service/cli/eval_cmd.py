@@ -13,8 +13,8 @@ from typing import Annotated
 
 import typer
 
-#: The shipped checkpoint, relative to the repository root (model/weights/cpu/).
-DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[2] / "model" / "weights" / "cpu" / "model.pt"
+#: The shipped checkpoint (written by `placerec export --checkpoint CKPT --out model/weights/cpu`).
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[2] / "model" / "weights" / "cpu" / "checkpoint.pt"
 
 
 def _fail(error: Exception) -> typer.Exit:
@@ -49,6 +49,10 @@ def evaluate(
             help="dominating (spec: the scenes' dominating sets) or all (every keyframe, leave one out)."
         ),
     ] = "dominating",
+    max_queries: Annotated[
+        int | None,
+        typer.Option(min=1, help="Score a seeded random subset of this many queries (all methods)."),
+    ] = None,
     geometric: Annotated[bool, typer.Option(help="Run the FPFH + RANSAC + Kabsch baseline.")] = True,
     attention: Annotated[
         Path | None, typer.Option(help="Checkpoint of the attention ablation on the same encoder (baseline).")
@@ -85,7 +89,13 @@ def evaluate(
         table = FrameTable.load(selections, ckpt.config.preprocess.pyramid, cache_dir)
         query_scenes = [k for k, s in enumerate(table.scenes) if s.role == "query"]
         database_scenes = list(range(len(table.scenes)))
-        cfg = EvalConfig(max_k=max_k, rerank_top=rerank_top, database=database, geometric=geometric)
+        cfg = EvalConfig(
+            max_k=max_k,
+            rerank_top=rerank_top,
+            database=database,
+            max_queries=max_queries,
+            geometric=geometric,
+        )
         report = run_eval(cfg, model, table, query_scenes, database_scenes, out, ckpt.fingerprint, others)
         thresholds = {}
         for d in data:

@@ -45,3 +45,12 @@ def test_leave_one_out_database_holds_every_keyframe_but_never_counts_the_query(
     assert proto.queries.tolist() == [0, 1, 2, 3, 4, 5]
     assert [g.tolist() for g in proto.gt_strict] == [[1, 2], [0], [0], [], [5], [4]]
     assert all(q not in g for q, g in zip(proto.queries.tolist(), proto.gt_loose, strict=True))
+
+
+def test_subset_keeps_queries_with_their_gt_and_the_whole_database() -> None:
+    proto = build_protocol(_table(), [0, 1], [0, 1], database="all")
+    sub = proto.subset(3, seed=1)
+    assert len(sub.queries) == 3 and sub.database.tolist() == proto.database.tolist()
+    for q, g in zip(sub.queries.tolist(), sub.gt_strict, strict=True):
+        assert g.tolist() == proto.gt_strict[proto.queries.tolist().index(q)].tolist()
+    assert proto.subset(None) is proto

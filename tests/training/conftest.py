@@ -18,8 +18,8 @@ def tiny_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
         BuildConfig(
             out=out,
             source="synthetic",
-            synthetic_scenes=2,
-            synthetic_frames=14,
+            synthetic_scenes=3,
+            synthetic_frames=20,
             seed=5,
             workers=1,
             progress=False,

@@ -77,7 +77,7 @@ def test_training_lowers_the_loss_and_lifts_recall_above_chance(table: FrameTabl
     loss_before = _fixed_sample_loss(initial, table)
     cfg = _cfg(mining=MiningConfig(every=0))
     result = train(VARIANT, cfg, table, np.arange(len(table)), tmp_path / "run", val=val, progress=False)
-    trained = load_model(result.last)
+    trained = load_model(result.best)
     assert _fixed_sample_loss(trained, table) < 0.7 * loss_before
     after = validate(trained, val, rerank=False)
     proto = val.protocol
