@@ -1,0 +1,576 @@
+/* Compiled kernels of the preprocessing pyramid: farthest point sampling and k-nearest-neighbour tables.
+ *
+ * Plain C99 behind a thin CPython wrapper. Arrays arrive through the buffer protocol (C-contiguous
+ * float64 / int64, outputs preallocated by model/geometry/fastgeom.py), so the build needs neither
+ * NumPy headers nor BLAS. The GIL is released while computing.
+ *
+ * Exactness matters more than speed here: models are trained on the pyramids of the numpy code, so
+ *  - fps() evaluates each squared distance with exactly the operations (and rounding) of the numpy
+ *    loop's np.dot([p, |p|^2, 1], [-2q, 1, |q|^2]) as the OpenBLAS dgemv_n kernel that recorded the
+ *    reference computes it (see dist_fps), and breaks ties like argmax (lowest index);
+ *  - knn() orders neighbours by (squared distance, index), distances as ((dx^2 + dy^2) + dz^2).
+ * No expression may be contracted into an FMA behind our back: setup.py passes -ffp-contract=off and
+ * the pragma below covers clang.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+
+#include <math.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+#if defined(__clang__)
+#pragma STDC FP_CONTRACT OFF
+#endif
+
+#if defined(__GNUC__) && (defined(__x86_64__) || defined(__i386__))
+#define FG_X86_DISPATCH 1
+#endif
+
+/* ---------------------------------------------------------------------------------------------- */
+/* Farthest point sampling                                                                        */
+/* ---------------------------------------------------------------------------------------------- */
+
+/* The running loop of FPS over centred points p [n x 3] with sq[j] = |p_j|^2 (both from numpy, so the
+ * centring and the squared norms are numpy's own results). For chosen point c the numpy code computes
+ * dist = [c, |c|^2, 1] . [-2p_j, 1, |p_j|^2]^T with dgemv_n on a [5 x n] matrix; OpenBLAS's SkylakeX
+ * kernel evaluates element j of the 4-column blocks as fma(a2, c2, fma(a0, c0, a1 * c1)) + |c|^2 and
+ * then adds the fifth column (|p_j|^2), and the last n % 4 elements (its scalar tail) as
+ * fma(a2, c2, fma(a1, c1, a0 * c0)) + |c|^2 + |p_j|^2, with a = -2p (exact). Matched bit for bit
+ * against np.dot on this machine's OpenBLAS (tests/geometry/test_fastgeom.py re-checks it). */
+#define FG_FPS_BODY                                                                                  \
+    {                                                                                                \
+        Py_ssize_t i, j;                                                                             \
+        Py_ssize_t body = total - (total % 4);                                                       \
+        Py_ssize_t current = 0;                                                                      \
+        for (j = 0; j < total; j++) min_dist[j] = INFINITY;                                          \
+        for (i = 0; i < n; i++) {                                                                    \
+            const double c0 = pts[3 * current], c1 = pts[3 * current + 1], c2 = pts[3 * current + 2];  \
+            const double csq = sq[current];                                                          \
+            double best = -INFINITY;                                                                 \
+            Py_ssize_t arg = 0;                                                                      \
+            chosen[i] = (int64_t)current;                                                            \
+            for (j = 0; j < total; j++) {                                                            \
+                const double a0 = -2.0 * pts[3 * j], a1 = -2.0 * pts[3 * j + 1];                     \
+                const double a2 = -2.0 * pts[3 * j + 2];                                             \
+                double acc, m;                                                                       \
+                if (j < body) {                                                                      \
+                    acc = fma(a2, c2, fma(a0, c0, a1 * c1));                                         \
+                } else {                                                                             \
+                    acc = fma(a2, c2, fma(a1, c1, a0 * c0));                                         \
+                }                                                                                    \
+                acc = (acc + csq) + sq[j];                                                           \
+                m = min_dist[j];                                                                     \
+                if (acc < m) m = acc;                                                                \
+                min_dist[j] = m;                                                                     \
+                if (m > best) {                                                                      \
+                    best = m;                                                                        \
+                    arg = j;                                                                         \
+                }                                                                                    \
+            }                                                                                        \
+            current = arg;                                                                           \
+        }                                                                                            \
+    }
+
+static void fps_generic(const double *pts, const double *sq, Py_ssize_t total, Py_ssize_t n,
+                        int64_t *chosen, double *min_dist) FG_FPS_BODY
+
+#ifdef FG_X86_DISPATCH
+/* Same code compiled with hardware FMA; without it fma() is a libm call per element. */
+__attribute__((target("fma"))) static void fps_fma(const double *pts, const double *sq, Py_ssize_t total,
+                                                   Py_ssize_t n, int64_t *chosen,
+                                                   double *min_dist) FG_FPS_BODY
+#endif
+
+static void fps_run(const double *pts, const double *sq, Py_ssize_t total, Py_ssize_t n, int64_t *chosen,
+                    double *min_dist)
+{
+#ifdef FG_X86_DISPATCH
+    if (__builtin_cpu_supports("fma")) {
+        fps_fma(pts, sq, total, n, chosen, min_dist);
+        return;
+    }
+#endif
+    fps_generic(pts, sq, total, n, chosen, min_dist);
+}
+
+/* ---------------------------------------------------------------------------------------------- */
+/* k nearest neighbours over a uniform grid                                                       */
+/* ---------------------------------------------------------------------------------------------- */
+
+typedef struct {
+    double lo[3];
+    double cell;
+    Py_ssize_t dims[3];
+    Py_ssize_t *start; /* [cells + 1] offsets into order/sorted */
+    int64_t *order;    /* reference indices sorted by cell, ascending index within a cell */
+    double *sorted;    /* their coordinates, in that order */
+} Grid;
+
+static void grid_free(Grid *g)
+{
+    free(g->start);
+    free(g->order);
+    free(g->sorted);
+}
+
+static Py_ssize_t clamp_cell(double v, double lo, double cell, Py_ssize_t dim)
+{
+    double f = floor((v - lo) / cell);
+    if (!(f >= 0.0)) return 0; /* also NaN */
+    if (f >= (double)(dim - 1)) return dim - 1;
+    return (Py_ssize_t)f;
+}
+
+/* Cells sized so that a 3 x 3 x 3 block holds about k points at the cloud's mean density; at most
+ * about 2N cells (points on surfaces fill few of them). Returns 0 on allocation failure. */
+#ifndef CELL_DIV
+#define CELL_DIV 3.0
+#endif
+static int grid_build(Grid *g, const double *ref, Py_ssize_t nref, Py_ssize_t k)
+{
+    double hi[3], vol = 1.0, cell;
+    Py_ssize_t i, a, cells, *cursor, *cell_of;
+    memset(g, 0, sizeof(*g));
+    for (a = 0; a < 3; a++) g->lo[a] = hi[a] = ref[a];
+    for (i = 1; i < nref; i++) {
+        for (a = 0; a < 3; a++) {
+            double v = ref[3 * i + a];
+            if (v < g->lo[a]) g->lo[a] = v;
+            if (v > hi[a]) hi[a] = v;
+        }
+    }
+    {
+        double ext_max = 0.0;
+        for (a = 0; a < 3; a++) {
+            double ext = hi[a] - g->lo[a];
+            if (ext > ext_max) ext_max = ext;
+        }
+        if (!(ext_max > 0.0)) ext_max = 1.0;
+        for (a = 0; a < 3; a++) {
+            double ext = hi[a] - g->lo[a];
+            /* flat axes still count with a sliver so the volume estimate stays positive */
+            vol *= (ext > 1e-6 * ext_max) ? ext : 1e-6 * ext_max;
+        }
+        cell = cbrt(vol * (double)k / (double)nref) / CELL_DIV;
+        if (!(cell > 0.0)) cell = ext_max;
+        for (;;) {
+            double total = 1.0;
+            for (a = 0; a < 3; a++) total *= floor((hi[a] - g->lo[a]) / cell) + 1.0;
+            if (total <= 2.0 * (double)nref + 64.0) break;
+            cell *= 1.25;
+        }
+    }
+    g->cell = cell;
+    cells = 1;
+    for (a = 0; a < 3; a++) {
+        g->dims[a] = (Py_ssize_t)floor((hi[a] - g->lo[a]) / cell) + 1;
+        cells *= g->dims[a];
+    }
+    g->start = (Py_ssize_t *)calloc((size_t)cells + 1, sizeof(Py_ssize_t));
+    g->order = (int64_t *)malloc((size_t)nref * sizeof(int64_t));
+    g->sorted = (double *)malloc((size_t)nref * 3 * sizeof(double));
+    cell_of = (Py_ssize_t *)malloc((size_t)nref * sizeof(Py_ssize_t));
+    cursor = (Py_ssize_t *)malloc((size_t)cells * sizeof(Py_ssize_t));
+    if (!g->start || !g->order || !g->sorted || !cell_of || !cursor) {
+        free(cell_of);
+        free(cursor);
+        grid_free(g);
+        return 0;
+    }
+    for (i = 0; i < nref; i++) {
+        Py_ssize_t cx = clamp_cell(ref[3 * i], g->lo[0], cell, g->dims[0]);
+        Py_ssize_t cy = clamp_cell(ref[3 * i + 1], g->lo[1], cell, g->dims[1]);
+        Py_ssize_t cz = clamp_cell(ref[3 * i + 2], g->lo[2], cell, g->dims[2]);
+        cell_of[i] = (cx * g->dims[1] + cy) * g->dims[2] + cz;
+        g->start[cell_of[i] + 1]++;
+    }
+    for (i = 0; i < cells; i++) g->start[i + 1] += g->start[i];
+    memcpy(cursor, g->start, (size_t)cells * sizeof(Py_ssize_t));
+    for (i = 0; i < nref; i++) { /* in index order: a stable counting sort */
+        Py_ssize_t slot = cursor[cell_of[i]]++;
+        g->order[slot] = (int64_t)i;
+        memcpy(g->sorted + 3 * slot, ref + 3 * i, 3 * sizeof(double));
+    }
+    free(cell_of);
+    free(cursor);
+    return 1;
+}
+
+/* Per-query work space: every candidate's (distance, index), selection scratch and merge buffers. */
+typedef struct {
+    double *cd, *sel, *sd, *td;
+    int64_t *ci, *si, *ti;
+} Scratch;
+
+static void scratch_free(Scratch *w)
+{
+    free(w->cd);
+    free(w->sel);
+    free(w->sd);
+    free(w->td);
+    free(w->ci);
+    free(w->si);
+    free(w->ti);
+}
+
+static int scratch_alloc(Scratch *w, Py_ssize_t nref)
+{
+    size_t n = (size_t)nref + 1;
+    w->cd = (double *)malloc(n * sizeof(double));
+    w->sel = (double *)malloc(3 * n * sizeof(double));
+    w->sd = (double *)malloc(n * sizeof(double));
+    w->td = (double *)malloc(n * sizeof(double));
+    w->ci = (int64_t *)malloc(n * sizeof(int64_t));
+    w->si = (int64_t *)malloc(n * sizeof(int64_t));
+    w->ti = (int64_t *)malloc(n * sizeof(int64_t));
+    if (!w->cd || !w->sel || !w->sd || !w->td || !w->ci || !w->si || !w->ti) {
+        scratch_free(w);
+        return 0;
+    }
+    return 1;
+}
+
+/* The value of rank `rank` (0-based) among v[0..n), by quickselect with branch-free two-sided
+ * partitions (the candidates' distances are random-looking, so compare-and-branch mispredicts half the
+ * time). v is overwritten; buf holds 2n doubles. */
+static double select_rank(double *v, Py_ssize_t n, Py_ssize_t rank, double *buf)
+{
+    while (n > 16) {
+        double a = v[0], b = v[n / 2], c = v[n - 1], pivot;
+        Py_ssize_t i, nl = 0, ne = 0, nh = 0;
+        double *lo = buf, *hi = buf + n;
+        /* median of three */
+        if (a > b) { double t = a; a = b; b = t; }
+        if (b > c) b = c;
+        pivot = a > b ? a : b;
+        for (i = 0; i < n; i++) {
+            double x = v[i];
+            int below = x < pivot, above = x > pivot;
+            lo[nl] = x;
+            hi[nh] = x;
+            nl += below;
+            nh += above;
+            ne += !(below | above);
+        }
+        if (rank < nl) {
+            memcpy(v, lo, (size_t)nl * sizeof(double));
+            n = nl;
+        } else if (rank < nl + ne) {
+            return pivot;
+        } else {
+            memcpy(v, hi, (size_t)nh * sizeof(double));
+            rank -= nl + ne;
+            n = nh;
+        }
+    }
+    { /* insertion sort of the rest */
+        Py_ssize_t i, j;
+        for (i = 1; i < n; i++) {
+            double x = v[i];
+            for (j = i; j > 0 && v[j - 1] > x; j--) v[j] = v[j - 1];
+            v[j] = x;
+        }
+    }
+    return v[rank];
+}
+
+/* Sort pairs d[0..n), ix[0..n) by (distance, index): bottom-up merge sort, branch-free merges. */
+static void sort_pairs(double *d, int64_t *ix, Py_ssize_t n, double *td, int64_t *ti)
+{
+    Py_ssize_t width, i;
+    double *src_d = d, *dst_d = td;
+    int64_t *src_i = ix, *dst_i = ti;
+    for (width = 1; width < n; width *= 2) {
+        for (i = 0; i < n; i += 2 * width) {
+            Py_ssize_t a = i, a_end = i + width < n ? i + width : n;
+            Py_ssize_t b = a_end, b_end = i + 2 * width < n ? i + 2 * width : n, o = i;
+            while (a < a_end && b < b_end) {
+                int take_b = src_d[b] < src_d[a] || (src_d[b] == src_d[a] && src_i[b] < src_i[a]);
+                Py_ssize_t from = take_b ? b : a;
+                dst_d[o] = src_d[from];
+                dst_i[o] = src_i[from];
+                o++;
+                b += take_b;
+                a += !take_b;
+            }
+            while (a < a_end) {
+                dst_d[o] = src_d[a];
+                dst_i[o++] = src_i[a++];
+            }
+            while (b < b_end) {
+                dst_d[o] = src_d[b];
+                dst_i[o++] = src_i[b++];
+            }
+        }
+        { double *t = src_d; src_d = dst_d; dst_d = t; }
+        { int64_t *t = src_i; src_i = dst_i; dst_i = t; }
+    }
+    if (src_d != d) {
+        memcpy(d, src_d, (size_t)n * sizeof(double));
+        memcpy(ix, src_i, (size_t)n * sizeof(int64_t));
+    }
+}
+
+/* Append cell c's points (but `skip`) with their squared distances to q. */
+static Py_ssize_t scan_cell(const Grid *g, Py_ssize_t c, const double *q, int64_t skip, double *cd,
+                            int64_t *ci, Py_ssize_t n)
+{
+    Py_ssize_t s;
+    for (s = g->start[c]; s < g->start[c + 1]; s++) {
+        const double *p = g->sorted + 3 * s;
+        double dx = q[0] - p[0], dy = q[1] - p[1], dz = q[2] - p[2];
+        cd[n] = (dx * dx + dy * dy) + dz * dz;
+        ci[n] = g->order[s];
+        n += g->order[s] != skip;
+    }
+    return n;
+}
+
+/* The k nearest references of query q, skipping index `skip` (-1: none): gather candidates ring by ring
+ * of cells until the k-th smallest distance is below what any unvisited cell can hold, then sort the
+ * candidates up to that distance. */
+static void knn_one(const Grid *g, const double *q, int64_t skip, Py_ssize_t k, Scratch *w, int64_t *out,
+                    double *dist_out)
+{
+    Py_ssize_t cc[3], a, r, n = 0, max_r = 0, kept, selected, i;
+    double margin = INFINITY, limit = INFINITY, kth;
+    for (a = 0; a < 3; a++) {
+        double lo_face, hi_face, m;
+        cc[a] = clamp_cell(q[a], g->lo[a], g->cell, g->dims[a]);
+        lo_face = q[a] - (g->lo[a] + (double)cc[a] * g->cell);
+        hi_face = (g->lo[a] + (double)(cc[a] + 1) * g->cell) - q[a];
+        m = lo_face < hi_face ? lo_face : hi_face;
+        if (!(m > 0.0)) m = 0.0;
+        if (m < margin) margin = m;
+        if (cc[a] > max_r) max_r = cc[a];
+        if (g->dims[a] - 1 - cc[a] > max_r) max_r = g->dims[a] - 1 - cc[a];
+    }
+    for (r = 0; r <= max_r; r++) {
+        Py_ssize_t x, y, z;
+        for (x = cc[0] - r; x <= cc[0] + r; x++) {
+            int edge_x = (x == cc[0] - r || x == cc[0] + r);
+            if (x < 0 || x >= g->dims[0]) continue;
+            for (y = cc[1] - r; y <= cc[1] + r; y++) {
+                int edge_y = edge_x || (y == cc[1] - r || y == cc[1] + r);
+                Py_ssize_t base;
+                if (y < 0 || y >= g->dims[1]) continue;
+                base = (x * g->dims[1] + y) * g->dims[2];
+                if (edge_y) {
+                    for (z = cc[2] - r; z <= cc[2] + r; z++) {
+                        if (z < 0 || z >= g->dims[2]) continue;
+                        n = scan_cell(g, base + z, q, skip, w->cd, w->ci, n);
+                    }
+                } else { /* interior of the shell in x and y: only its two z faces */
+                    z = cc[2] - r;
+                    if (z >= 0) n = scan_cell(g, base + z, q, skip, w->cd, w->ci, n);
+                    z = cc[2] + r;
+                    if (z < g->dims[2]) n = scan_cell(g, base + z, q, skip, w->cd, w->ci, n);
+                }
+            }
+        }
+        if (n >= k) {
+            /* Every unvisited point lies at least r * cell + margin away. Stop once k candidates are
+             * clearly closer than that (a small relative slack absorbs rounding): a farther ring can
+             * then hold neither a closer point nor an equally distant one of lower index. */
+            double bound = (double)r * g->cell + margin;
+            Py_ssize_t closer = 0;
+            limit = bound * bound * (1.0 - 1e-9);
+            for (i = 0; i < n; i++) closer += w->cd[i] < limit;
+            if (closer >= k) break;
+        }
+    }
+    if (r > max_r) limit = INFINITY; /* every cell was visited: all candidates count */
+    /* The k-th smallest distance among the candidates under the limit (all of them if the whole grid
+     * was visited), then those up to it, sorted. */
+    selected = 0;
+    for (i = 0; i < n; i++) {
+        w->sel[selected] = w->cd[i];
+        selected += w->cd[i] < limit;
+    }
+    kth = select_rank(w->sel, selected, k - 1, w->sel + selected);
+    kept = 0;
+    for (i = 0; i < n; i++) {
+        w->sd[kept] = w->cd[i];
+        w->si[kept] = w->ci[i];
+        kept += w->cd[i] <= kth;
+    }
+    sort_pairs(w->sd, w->si, kept, w->td, w->ti);
+    memcpy(out, w->si, (size_t)k * sizeof(int64_t));
+    if (dist_out) memcpy(dist_out, w->sd, (size_t)k * sizeof(double));
+}
+
+/* ---------------------------------------------------------------------------------------------- */
+/* CPython wrapper                                                                                */
+/* ---------------------------------------------------------------------------------------------- */
+
+/* A C-contiguous buffer of `count` 8-byte items of kind 'd' (float64) or 'i' (int64). */
+static int get_buffer(PyObject *obj, Py_buffer *view, char kind, Py_ssize_t count, int writable,
+                      const char *name)
+{
+    const char *fmt;
+    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
+    if (PyObject_GetBuffer(obj, view, flags) != 0) return 0;
+    fmt = view->format ? view->format : "B";
+    if (*fmt == '<' || *fmt == '=' || *fmt == '@') fmt++;
+    if (view->itemsize != 8 || fmt[1] != '\0' ||
+        (kind == 'd' ? *fmt != 'd' : (*fmt != 'q' && *fmt != 'l'))) {
+        PyErr_Format(PyExc_TypeError, "%s must be %s", name, kind == 'd' ? "float64" : "int64");
+        PyBuffer_Release(view);
+        return 0;
+    }
+    if (view->len != count * 8) {
+        PyErr_Format(PyExc_ValueError, "%s must hold %zd items, got %zd", name, count, view->len / 8);
+        PyBuffer_Release(view);
+        return 0;
+    }
+    return 1;
+}
+
+PyDoc_STRVAR(fps_doc,
+             "fps(points, sq, out) -> None\n\n"
+             "Farthest point sampling: points [N x 3] float64 centred, sq [N] float64 their squared norms,\n"
+             "out [n] int64 receives the chosen indices (start 0, lowest index on ties).");
+
+static PyObject *py_fps(PyObject *self, PyObject *args)
+{
+    PyObject *o_pts, *o_sq, *o_out;
+    Py_buffer b_pts, b_sq, b_out;
+    Py_ssize_t total, n;
+    double *min_dist;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "OOO", &o_pts, &o_sq, &o_out)) return NULL;
+    if (PyObject_GetBuffer(o_sq, &b_sq, PyBUF_C_CONTIGUOUS) != 0) return NULL;
+    total = b_sq.len / 8;
+    PyBuffer_Release(&b_sq);
+    if (!get_buffer(o_pts, &b_pts, 'd', 3 * total, 0, "points")) return NULL;
+    if (!get_buffer(o_sq, &b_sq, 'd', total, 0, "sq")) {
+        PyBuffer_Release(&b_pts);
+        return NULL;
+    }
+    if (PyObject_GetBuffer(o_out, &b_out, PyBUF_C_CONTIGUOUS) != 0) {
+        PyBuffer_Release(&b_pts);
+        PyBuffer_Release(&b_sq);
+        return NULL;
+    }
+    n = b_out.len / 8;
+    PyBuffer_Release(&b_out);
+    if (!get_buffer(o_out, &b_out, 'i', n, 1, "out")) {
+        PyBuffer_Release(&b_pts);
+        PyBuffer_Release(&b_sq);
+        return NULL;
+    }
+    if (!(0 < n && n <= total)) {
+        PyErr_Format(PyExc_ValueError, "cannot sample %zd points from %zd", n, total);
+        goto fail;
+    }
+    min_dist = (double *)malloc((size_t)total * sizeof(double));
+    if (!min_dist) {
+        PyErr_NoMemory();
+        goto fail;
+    }
+    Py_BEGIN_ALLOW_THREADS fps_run((const double *)b_pts.buf, (const double *)b_sq.buf, total, n,
+                                   (int64_t *)b_out.buf, min_dist);
+    Py_END_ALLOW_THREADS free(min_dist);
+    PyBuffer_Release(&b_pts);
+    PyBuffer_Release(&b_sq);
+    PyBuffer_Release(&b_out);
+    Py_RETURN_NONE;
+fail:
+    PyBuffer_Release(&b_pts);
+    PyBuffer_Release(&b_sq);
+    PyBuffer_Release(&b_out);
+    return NULL;
+}
+
+PyDoc_STRVAR(knn_doc,
+             "knn(query, reference, k, skip, out, dist) -> None\n\n"
+             "query [M x 3] and reference [N x 3] float64; skip [M] int64 (a reference index to leave out\n"
+             "per query, -1 for none) or None; out [M x k] int64 receives the k nearest reference indices,\n"
+             "ascending (squared distance, index); dist [M x k] float64 (or None) their squared distances.");
+
+static PyObject *py_knn(PyObject *self, PyObject *args)
+{
+    PyObject *o_q, *o_r, *o_skip, *o_out, *o_dist;
+    Py_buffer b_q, b_r, b_skip, b_out, b_dist;
+    Py_ssize_t k, m, nref, i;
+    int have_skip, have_dist, ok = 1;
+    Grid grid;
+    Scratch work;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "OOnOOO", &o_q, &o_r, &k, &o_skip, &o_out, &o_dist)) return NULL;
+    have_skip = o_skip != Py_None;
+    have_dist = o_dist != Py_None;
+    if (PyObject_GetBuffer(o_q, &b_q, PyBUF_C_CONTIGUOUS) != 0) return NULL;
+    m = b_q.len / 24;
+    PyBuffer_Release(&b_q);
+    if (PyObject_GetBuffer(o_r, &b_r, PyBUF_C_CONTIGUOUS) != 0) return NULL;
+    nref = b_r.len / 24;
+    PyBuffer_Release(&b_r);
+    if (k <= 0 || k > nref - (have_skip ? 1 : 0)) {
+        PyErr_Format(PyExc_ValueError, "k=%zd does not fit %zd reference points", k, nref);
+        return NULL;
+    }
+    if (!get_buffer(o_q, &b_q, 'd', 3 * m, 0, "query")) return NULL;
+    if (!get_buffer(o_r, &b_r, 'd', 3 * nref, 0, "reference")) {
+        PyBuffer_Release(&b_q);
+        return NULL;
+    }
+    if (have_skip && !get_buffer(o_skip, &b_skip, 'i', m, 0, "skip")) {
+        PyBuffer_Release(&b_q);
+        PyBuffer_Release(&b_r);
+        return NULL;
+    }
+    if (!get_buffer(o_out, &b_out, 'i', m * k, 1, "out")) {
+        PyBuffer_Release(&b_q);
+        PyBuffer_Release(&b_r);
+        if (have_skip) PyBuffer_Release(&b_skip);
+        return NULL;
+    }
+    if (have_dist && !get_buffer(o_dist, &b_dist, 'd', m * k, 1, "dist")) {
+        PyBuffer_Release(&b_q);
+        PyBuffer_Release(&b_r);
+        if (have_skip) PyBuffer_Release(&b_skip);
+        PyBuffer_Release(&b_out);
+        return NULL;
+    }
+    if (!scratch_alloc(&work, nref)) {
+        ok = 0;
+    } else if (!grid_build(&grid, (const double *)b_r.buf, nref, k)) {
+        scratch_free(&work);
+        ok = 0;
+    }
+    if (ok) {
+        const double *q = (const double *)b_q.buf;
+        const int64_t *skip = have_skip ? (const int64_t *)b_skip.buf : NULL;
+        int64_t *out = (int64_t *)b_out.buf;
+        double *dist = have_dist ? (double *)b_dist.buf : NULL;
+        Py_BEGIN_ALLOW_THREADS for (i = 0; i < m; i++)
+        {
+            knn_one(&grid, q + 3 * i, skip ? skip[i] : -1, k, &work, out + i * k, dist ? dist + i * k : NULL);
+        }
+        Py_END_ALLOW_THREADS grid_free(&grid);
+        scratch_free(&work);
+    }
+    PyBuffer_Release(&b_q);
+    PyBuffer_Release(&b_r);
+    if (have_skip) PyBuffer_Release(&b_skip);
+    PyBuffer_Release(&b_out);
+    if (have_dist) PyBuffer_Release(&b_dist);
+    if (!ok) return PyErr_NoMemory();
+    Py_RETURN_NONE;
+}
+
+static PyMethodDef methods[] = {
+    {"fps", py_fps, METH_VARARGS, fps_doc},
+    {"knn", py_knn, METH_VARARGS, knn_doc},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {
+    PyModuleDef_HEAD_INIT, "_fastgeom", "Compiled FPS and kNN kernels of model.geometry (see fastgeom.py).",
+    -1, methods,
+};
+
+PyMODINIT_FUNC PyInit__fastgeom(void) { return PyModule_Create(&module); }
