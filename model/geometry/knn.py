@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from model.geometry import fastgeom
 from model.geometry.errors import GeometryError
 
 # Up to this many query x reference pairs, a dense distance matrix and argpartition beat the k-d tree,
@@ -51,8 +52,50 @@ def knn_table(
             raise GeometryError(f"query_indices must be [{m}], got shape {query_indices.shape}")
     query = np.asarray(query, dtype=np.float64)
     reference = np.asarray(reference, dtype=np.float64)
-    if m * reference.shape[0] <= _DENSE_MAX_PAIRS:
+    dense = m * reference.shape[0] <= _DENSE_MAX_PAIRS
+    rows = None
+    if fastgeom.enabled():
+        table, tied = _compiled_knn(query, reference, k, query_indices)
+        if not tied.any():
+            return table
+        # Rows whose neighbours tie are recomputed with the primitive numpy uses for this table size,
+        # so the table is exactly numpy's (tie-breaking included): per row for the tree, whose answer
+        # for one query does not depend on the others, whole for the dense path.
+        if not dense:
+            rows = np.flatnonzero(tied)
+    if dense:
         return _dense_knn(query, reference, k, query_indices).astype(np.int64, copy=False)
+    if rows is None:
+        return _tree_knn(query, reference, k, query_indices)
+    table[rows] = _tree_knn(query[rows], reference, k, None if query_indices is None else query_indices[rows])
+    return table
+
+
+def _compiled_knn(
+    query: np.ndarray, reference: np.ndarray, k: int, query_indices: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """knn_table's [M x k] table by the compiled kernel, and bool [M]: rows numpy might break differently.
+
+    One neighbour more than kept is looked up to see whether the last kept one ties with the next.
+    """
+    if query_indices is not None:
+        # Leaving the own index out of the search gives what both numpy paths keep: its k nearest others.
+        width = min(k + 1, reference.shape[0] - 1)
+        nbr, dist = fastgeom.knn(query, reference, width, skip=query_indices)
+        return np.ascontiguousarray(nbr[:, :k]), fastgeom.tied_rows(query, reference, nbr, dist, kept=k)
+    width = min(k + 2, reference.shape[0])
+    nbr, dist = fastgeom.knn(query, reference, width)
+    tied = fastgeom.tied_rows(query, reference, nbr, dist, kept=k + 1)
+    # Which point is first (and dropped) is numpy's choice too when the first two are equally near.
+    tied |= dist[:, 1] - dist[:, 0] <= fastgeom.tie_tolerance(query, dist)
+    return np.ascontiguousarray(nbr[:, 1 : k + 1]), tied
+
+
+def _tree_knn(
+    query: np.ndarray, reference: np.ndarray, k: int, query_indices: np.ndarray | None
+) -> np.ndarray:
+    """[M x k] by cKDTree: the K+1 nearest, then the own index (or the first column) dropped."""
+    m = query.shape[0]
     _, nbr = cKDTree(reference).query(query, k=k + 1)
     nbr = nbr.reshape(m, k + 1).astype(np.int64)
     if query_indices is None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from model.geometry import fastgeom
 from model.geometry.errors import GeometryError
 
 
@@ -51,6 +52,20 @@ def smallest_eigenvectors(cov: np.ndarray) -> np.ndarray:
     return vectors
 
 
+def _neighbourhoods(points: np.ndarray, centres: np.ndarray, k: int) -> np.ndarray:
+    """Indices [M x k] of the k nearest points [N x 3] (k <= N) of each centre [M x 3], itself included."""
+    if not fastgeom.enabled():
+        return cKDTree(points).query(centres, k=k)[1].reshape(centres.shape[0], k)
+    # One more than needed shows whether the k-th nearest ties with the next; the tree decides those
+    # rows, so the neighbourhoods are the tree's exactly (a tied neighbour changes the normal).
+    nbr, dist = fastgeom.knn(centres, points, min(k + 1, points.shape[0]))
+    tied = np.flatnonzero(fastgeom.tied_rows(centres, points, nbr, dist, kept=k, inner=False))
+    nbr = np.ascontiguousarray(nbr[:, :k])
+    if tied.size:
+        nbr[tied] = cKDTree(points).query(centres[tied], k=k)[1].reshape(tied.size, k)
+    return nbr
+
+
 def estimate_normals(
     xyz: np.ndarray,
     k: int = 20,
@@ -78,7 +93,7 @@ def estimate_normals(
     points = xyz.astype(np.float64)
     centres = points if at is None else points[np.asarray(at, dtype=np.int64)]
     k = min(k, n)
-    _, nbr = cKDTree(points).query(centres, k=k)
+    nbr = _neighbourhoods(points, centres, k)
     # Axis-major patches [3 x M x k]: the six products then run over contiguous rows, which beats a
     # batched [M x k x 3] matmul (3x3 results are too small for BLAS to pay off).
     patches = np.ascontiguousarray(points.T)[:, nbr.reshape(centres.shape[0], k)]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from model.geometry import fastgeom
 from model.geometry.errors import GeometryError
 
 
@@ -25,6 +26,9 @@ def farthest_point_sampling(xyz: np.ndarray, n: int) -> np.ndarray:
     points = xyz.astype(np.float64)
     points -= points.mean(axis=0)
     sq = np.einsum("ni,ni->n", points, points)[:, None]
+    if fastgeom.enabled():
+        # The same loop in C, with the same distance arithmetic (one call instead of n steps).
+        return fastgeom.fps(points, sq[:, 0], n)
     ones = np.ones((total, 1))
     columns = np.ascontiguousarray(np.concatenate([-2.0 * points, ones, sq], axis=1).T)
     rows = np.concatenate([points, sq, ones], axis=1)

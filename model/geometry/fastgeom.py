@@ -1,0 +1,128 @@
+"""The compiled FPS and kNN kernels (model/geometry/_fastgeom.c) and the switch back to numpy.
+
+sampling.py, knn.py and normals.py call these when the extension was built and fall back to their own
+numpy code when it was not (a machine without a C compiler installs placerec all the same; the
+extension is an optional build). Both paths give the same pyramids: see _fastgeom.c for how the FPS
+distances reproduce numpy's arithmetic, and tests/geometry/test_fastgeom.py.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterator
+from contextlib import contextmanager
+from types import ModuleType
+
+import numpy as np
+
+_log = logging.getLogger(__name__)
+
+
+def _load() -> ModuleType | None:
+    """The extension module, or None (logged once at debug level) when it is not importable."""
+    try:
+        from model.geometry import _fastgeom
+    except ImportError as err:
+        _log.debug("model.geometry._fastgeom not importable (%s): using the numpy FPS and kNN", err)
+        return None
+    return _fastgeom
+
+
+_EXTENSION = _load()
+_numpy_only = False
+
+
+def enabled() -> bool:
+    """True when the compiled kernels are used (built, and not switched off by numpy_only())."""
+    return _EXTENSION is not None and not _numpy_only
+
+
+@contextmanager
+def numpy_only() -> Iterator[None]:
+    """Run the numpy implementations inside the block (benchmarks and tests compare both paths).
+
+    Process-wide, not thread-local: meant for benchmarks and tests, not for serving code.
+    """
+    global _numpy_only
+    previous, _numpy_only = _numpy_only, True
+    try:
+        yield
+    finally:
+        _numpy_only = previous
+
+
+def fps(centred: np.ndarray, sq: np.ndarray, n: int) -> np.ndarray:
+    """Indices [n] int64 of farthest point sampling over centred [N x 3] float64 with sq [N] = |p|^2.
+
+    Same contract and arithmetic as the numpy loop of sampling.farthest_point_sampling (start 0,
+    running minimum, lowest index on ties). Requires enabled().
+    """
+    out = np.empty(n, dtype=np.int64)
+    _EXTENSION.fps(
+        np.ascontiguousarray(centred, dtype=np.float64), np.ascontiguousarray(sq, dtype=np.float64), out
+    )
+    return out
+
+
+def knn(
+    query: np.ndarray, reference: np.ndarray, k: int, skip: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """The k nearest reference [N x 3] points of each query [M x 3]: indices [M x k] int64, squared
+    distances [M x k] float64.
+
+    Rows ascend by squared distance ((dx^2 + dy^2) + dz^2), ties by lowest index; skip [M] int64 names
+    one reference index per query to leave out (its own point), or None. Requires enabled().
+    """
+    m = query.shape[0]
+    out = np.empty((m, k), dtype=np.int64)
+    dist = np.empty((m, k), dtype=np.float64)
+    _EXTENSION.knn(
+        np.ascontiguousarray(query, dtype=np.float64),
+        np.ascontiguousarray(reference, dtype=np.float64),
+        k,
+        None if skip is None else np.ascontiguousarray(skip, dtype=np.int64),
+        out,
+        dist,
+    )
+    return out, dist
+
+
+# Two squared distances closer than this (times 1 + 2|q|^2 + 2d, the magnitude the numpy expanded form
+# |r|^2 - 2 q.r rounds at) may be ordered differently by numpy's primitives, whose rounding and
+# tie-breaking (argpartition, cKDTree traversal) the compiled kernel does not reproduce. That form's
+# error is a few ulp of that magnitude (~1e-15 relative), so 1e-11 leaves a wide margin.
+_TIE_RELATIVE = 1e-11
+
+
+def tie_tolerance(query: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """[M] float64: squared-distance gaps up to this count as ties in the knn() rows dist [M x w]."""
+    return _TIE_RELATIVE * (1.0 + 2.0 * np.einsum("ni,ni->n", query, query) + 2.0 * dist[:, -1])
+
+
+def tied_rows(
+    query: np.ndarray,
+    reference: np.ndarray,
+    nbr: np.ndarray,
+    dist: np.ndarray,
+    kept: int,
+    inner: bool = True,
+) -> np.ndarray:
+    """bool [M]: rows of a knn() result [M x w] whose first `kept` columns numpy could choose differently.
+
+    A row is tied when its kept-th and (kept+1)-th distances (columns kept-1, kept; w > kept) are
+    (nearly) equal: which of them is kept is then up to numpy's tie-breaking. With inner, also when two
+    kept neighbours at different positions are nearly equally distant (their order could differ); equal
+    distances of identical points do not count, as either order gives the same table as a set of
+    points. Such rows are recomputed with numpy, so the table stays what numpy gives.
+    """
+    tol = tie_tolerance(query, dist)
+    gaps = np.diff(dist, axis=1)
+    tied = np.zeros(nbr.shape[0], dtype=bool)
+    if nbr.shape[1] > kept:
+        tied |= gaps[:, kept - 1] <= tol
+    if inner and kept > 1:
+        rows, cols = np.nonzero(gaps[:, : kept - 1] <= tol[:, None])
+        if rows.size:
+            same = (reference[nbr[rows, cols]] == reference[nbr[rows, cols + 1]]).all(axis=1)
+            tied[rows[~same]] = True
+    return tied

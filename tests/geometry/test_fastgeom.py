@@ -1,0 +1,126 @@
+"""The compiled FPS and kNN kernels give exactly the numpy path's results (the pyramids models train on)."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+
+from model.geometry import fastgeom
+from model.geometry.knn import knn_table
+from model.geometry.normals import estimate_normals
+from model.geometry.pyramid import build_pyramid
+from model.geometry.sampling import farthest_point_sampling
+
+compiled = pytest.mark.skipif(not fastgeom.enabled(), reason="model.geometry._fastgeom is not built")
+
+
+def _cloud(n: int, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return (rng.normal(size=(n, 3)) * [1.5, 1.0, 0.4] + [0.0, 0.0, 2.5]).astype(np.float32).astype(np.float64)
+
+
+def _lattice_with_repeats(seed: int) -> np.ndarray:
+    """Points on a 5 cm grid (many exactly equal distances), a third of them repeated (exact ties)."""
+    rng = np.random.default_rng(seed)
+    grid = np.stack(np.meshgrid(np.arange(12), np.arange(10), np.arange(3), indexing="ij"), -1).reshape(-1, 3)
+    xyz = grid * 0.05 + [0.0, 0.0, 2.0]
+    return xyz[rng.permutation(np.concatenate([np.arange(len(xyz)), rng.choice(len(xyz), 120)]))]
+
+
+def _brute_knn(query: np.ndarray, reference: np.ndarray, k: int, skip: np.ndarray | None) -> np.ndarray:
+    """k nearest by (squared distance, index), the distance as ((dx^2 + dy^2) + dz^2) like the kernel."""
+    diff = query[:, None, :] - reference[None, :, :]
+    dist = (diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1]) + diff[..., 2] * diff[..., 2]
+    if skip is not None:
+        dist[np.arange(len(query)), skip] = np.inf
+    index = np.broadcast_to(np.arange(reference.shape[0]), dist.shape)
+    return np.stack([np.lexsort((index[i], dist[i]))[:k] for i in range(len(query))])
+
+
+def test_numpy_only_switches_off_and_restores() -> None:
+    before = fastgeom.enabled()
+    with fastgeom.numpy_only():
+        assert not fastgeom.enabled()
+    assert fastgeom.enabled() == before
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None and shutil.which("cc") is None, reason="no C compiler")
+def test_the_extension_is_built_where_a_compiler_exists() -> None:
+    # `pip install -e .` builds it as an optional extension: a failed build would silently fall back.
+    assert fastgeom.enabled(), "model.geometry._fastgeom did not build (see the pip install log)"
+
+
+@compiled
+@pytest.mark.parametrize(("total", "n"), [(3000, 800), (800, 300), (1001, 300), (1503, 100), (20, 20)])
+def test_fps_equals_the_numpy_loop(total: int, n: int) -> None:
+    # Sizes that are not multiples of 4 exercise the kernel's tail arithmetic.
+    xyz = _cloud(total, total)
+    fast = farthest_point_sampling(xyz, n)
+    with fastgeom.numpy_only():
+        slow = farthest_point_sampling(xyz, n)
+    assert fast.dtype == np.int64
+    np.testing.assert_array_equal(fast, slow)
+
+
+@compiled
+def test_fps_with_repeated_points_equals_the_numpy_loop() -> None:
+    xyz = _lattice_with_repeats(1)
+    fast = farthest_point_sampling(xyz, 300)
+    with fastgeom.numpy_only():
+        slow = farthest_point_sampling(xyz, 300)
+    np.testing.assert_array_equal(fast, slow)
+
+
+@compiled
+@pytest.mark.parametrize("k", [1, 10, 99])
+def test_kernel_knn_is_the_sorted_brute_force(k: int) -> None:
+    reference = _lattice_with_repeats(2)
+    query = reference[::3] + 0.01
+    skip = np.arange(0, len(reference), 3)
+    nbr, dist = fastgeom.knn(query, reference, k, skip=skip)
+    np.testing.assert_array_equal(nbr, _brute_knn(query, reference, k, skip))
+    assert (nbr != skip[:, None]).all()
+    np.testing.assert_array_equal(dist, ((query[:, None, :] - reference[nbr]) ** 2).sum(axis=2))
+    far = np.array([[5.0, -3.0, 9.0]])  # outside the grid's box
+    np.testing.assert_array_equal(fastgeom.knn(far, reference, k)[0], _brute_knn(far, reference, k, None))
+
+
+@compiled
+@pytest.mark.parametrize("n_ref", [3000, 800])
+def test_knn_table_equals_numpy_on_ties_and_repeats(n_ref: int) -> None:
+    # 3000 references take numpy's tree path, 800 its dense path; the lattice's exact ties must be
+    # broken as numpy breaks them.
+    reference = np.concatenate([_lattice_with_repeats(3), _cloud(n_ref, 4)])[:n_ref]
+    idx = farthest_point_sampling(reference, 200)
+    for query, query_indices, k in ((reference[idx], idx, 50), (reference[idx], None, 20)):
+        fast = knn_table(query, reference, k, query_indices=query_indices)
+        with fastgeom.numpy_only():
+            slow = knn_table(query, reference, k, query_indices=query_indices)
+        np.testing.assert_array_equal(np.sort(fast, axis=1), np.sort(slow, axis=1))
+        d_fast = ((reference[fast] - query[:, None, :]) ** 2).sum(axis=2)
+        d_slow = ((reference[slow] - query[:, None, :]) ** 2).sum(axis=2)
+        np.testing.assert_array_equal(d_fast, d_slow)
+
+
+@compiled
+def test_normals_and_pyramid_equal_numpy_on_a_lattice() -> None:
+    xyz = np.concatenate([_lattice_with_repeats(5), _cloud(2600, 6)])[:3000]
+    at = np.arange(0, 3000, 2)
+    fast_normals, fast_pyramid = estimate_normals(xyz, k=20, at=at), build_pyramid(xyz)
+    with fastgeom.numpy_only():
+        slow_normals, slow_pyramid = estimate_normals(xyz, k=20, at=at), build_pyramid(xyz)
+    np.testing.assert_allclose(fast_normals, slow_normals, rtol=0, atol=1e-6)
+    for fast, slow in (
+        (fast_pyramid.levels, slow_pyramid.levels),
+        (fast_pyramid.absolute, slow_pyramid.absolute),
+    ):
+        for a, b in zip(fast, slow, strict=True):
+            np.testing.assert_array_equal(a, b)
+    for fast, slow in (
+        (fast_pyramid.edges, slow_pyramid.edges),
+        (fast_pyramid.self_edges, slow_pyramid.self_edges),
+    ):
+        for a, b in zip(fast, slow, strict=True):
+            np.testing.assert_array_equal(np.sort(a, axis=1), np.sort(b, axis=1))
