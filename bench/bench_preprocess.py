@@ -9,6 +9,9 @@ time (on a loaded machine the wall clock includes time spent waiting for a core;
 
 --code CHECKOUT times the model.geometry of another checkout (e.g. a `git worktree` of an older
 commit) with this same script, so that before/after figures come from identical stages and frame.
+
+When the compiled kernels (model/geometry/_fastgeom.c) are built, every stage is timed twice in the
+same run, with them and with the numpy path (fastgeom.numpy_only()), and the two outputs are compared.
 """
 
 from __future__ import annotations
@@ -116,6 +119,24 @@ def timings_ms(fn: Callable[[], object], repeats: int) -> tuple[float, float, fl
     return statistics.median(wall), min(wall), statistics.median(cpu)
 
 
+def _fastgeom_module():
+    """model.geometry.fastgeom of the timed checkout, or None for code from before it existed."""
+    try:
+        from model.geometry import fastgeom
+    except ImportError:
+        return None
+    return fastgeom
+
+
+def _same_input(a, b) -> bool:
+    """Points and every pyramid table equal (normals to float32 rounding of the same neighbourhoods)."""
+    same = np.array_equal(a.points[:, [0, 1, 2, 6, 7, 8]], b.points[:, [0, 1, 2, 6, 7, 8]])
+    same &= np.allclose(a.normals, b.normals, rtol=0, atol=1e-6)
+    for x, y in zip((*a.levels, *a.edges, *a.self_edges), (*b.levels, *b.edges, *b.self_edges), strict=True):
+        same &= np.array_equal(x, y)
+    return bool(same)
+
+
 def parse_args(argv: list[str]) -> int:
     """The repeat count from [--repeats N] [--code CHECKOUT] (--code is read before the imports)."""
     # Two options; a parser library would be more code than the script needs.
@@ -174,10 +195,22 @@ def main(argv: list[str] | None = None) -> None:
         f"voxel {voxel:.4f} m -> {vox_xyz.shape[0]} distinct -> {cfg.num_points}"
     )
     print(f"code: {Path(sys.modules[preprocess_frame.__module__].__file__).parents[2]}")
+    fastgeom = _fastgeom_module()
+    compiled = fastgeom is not None and fastgeom.enabled()
+    print(f"compiled kernels (model.geometry._fastgeom): {'yes' if compiled else 'no, numpy only'}")
     print(f"{repeats} repeats, 1 thread: median wall ms (min wall), median thread CPU ms")
     for name, fn in stages.items():
         median, fastest, cpu = timings_ms(fn, repeats)
-        print(f"  {name:34s} {median:7.2f} ({fastest:6.2f})  cpu {cpu:7.2f}")
+        line = f"  {name:34s} {median:7.2f} ({fastest:6.2f})  cpu {cpu:7.2f}"
+        if compiled:
+            with fastgeom.numpy_only():
+                np_median, np_fastest, np_cpu = timings_ms(fn, repeats)
+            line += f"   | numpy {np_median:7.2f} ({np_fastest:6.2f})  cpu {np_cpu:7.2f}"
+        print(line)
+    if compiled:
+        with fastgeom.numpy_only():
+            reference = preprocess_frame(frame, cfg)
+        print(f"compiled and numpy outputs identical: {_same_input(preprocess_frame(frame, cfg), reference)}")
     print(f"load average: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 
