@@ -200,116 +200,95 @@ static int grid_build(Grid *g, const double *ref, Py_ssize_t nref, Py_ssize_t k)
 
 /* Per-query work space: every candidate's (distance, index), selection scratch and merge buffers. */
 typedef struct {
-    double *cd, *sel, *sd, *td;
-    int64_t *ci, *si, *ti;
+    double *cd, *sd;
+    int64_t *ci, *si;
+    Py_ssize_t *cb, *count;
 } Scratch;
 
 static void scratch_free(Scratch *w)
 {
     free(w->cd);
-    free(w->sel);
     free(w->sd);
-    free(w->td);
     free(w->ci);
     free(w->si);
-    free(w->ti);
+    free(w->cb);
+    free(w->count);
 }
 
 static int scratch_alloc(Scratch *w, Py_ssize_t nref)
 {
     size_t n = (size_t)nref + 1;
     w->cd = (double *)malloc(n * sizeof(double));
-    w->sel = (double *)malloc(3 * n * sizeof(double));
     w->sd = (double *)malloc(n * sizeof(double));
-    w->td = (double *)malloc(n * sizeof(double));
     w->ci = (int64_t *)malloc(n * sizeof(int64_t));
     w->si = (int64_t *)malloc(n * sizeof(int64_t));
-    w->ti = (int64_t *)malloc(n * sizeof(int64_t));
-    if (!w->cd || !w->sel || !w->sd || !w->td || !w->ci || !w->si || !w->ti) {
+    w->cb = (Py_ssize_t *)malloc(n * sizeof(Py_ssize_t));
+    w->count = (Py_ssize_t *)malloc(2 * n * sizeof(Py_ssize_t));
+    if (!w->cd || !w->sd || !w->ci || !w->si || !w->cb || !w->count) {
         scratch_free(w);
         return 0;
     }
     return 1;
 }
 
-/* The value of rank `rank` (0-based) among v[0..n), by quickselect with branch-free two-sided
- * partitions (the candidates' distances are random-looking, so compare-and-branch mispredicts half the
- * time). v is overwritten; buf holds 2n doubles. */
-static double select_rank(double *v, Py_ssize_t n, Py_ssize_t rank, double *buf)
+/* The k smallest candidates (cd, ci)[0..n) by (distance, index) into (sd, si)[0..k), among those with
+ * distance < limit (at least k of them): a counting sort into buckets of equal width in distance (the
+ * map is monotonic, so buckets are in distance order and equal distances share one), only as far as
+ * the bucket holding the k-th, then an insertion sort inside each (they hold about one pair). Squared
+ * distances of points on surfaces are spread about evenly, and this avoids the mispredicted branches of
+ * comparison sorts. */
+static void bucket_sort_first(Scratch *w, Py_ssize_t n, Py_ssize_t k, double limit)
 {
-    while (n > 16) {
-        double a = v[0], b = v[n / 2], c = v[n - 1], pivot;
-        Py_ssize_t i, nl = 0, ne = 0, nh = 0;
-        double *lo = buf, *hi = buf + n;
-        /* median of three */
-        if (a > b) { double t = a; a = b; b = t; }
-        if (b > c) b = c;
-        pivot = a > b ? a : b;
-        for (i = 0; i < n; i++) {
-            double x = v[i];
-            int below = x < pivot, above = x > pivot;
-            lo[nl] = x;
-            hi[nh] = x;
-            nl += below;
-            nh += above;
-            ne += !(below | above);
-        }
-        if (rank < nl) {
-            memcpy(v, lo, (size_t)nl * sizeof(double));
-            n = nl;
-        } else if (rank < nl + ne) {
-            return pivot;
-        } else {
-            memcpy(v, hi, (size_t)nh * sizeof(double));
-            rank -= nl + ne;
-            n = nh;
+    Py_ssize_t i, b, nb, last, total, *count = w->count;
+    double scale;
+    nb = 2 * k; /* w->count holds 2 * nref + 2 entries */
+    scale = (double)nb / limit;
+    memset(count, 0, (size_t)(nb + 1) * sizeof(Py_ssize_t));
+    for (i = 0; i < n; i++) {
+        double d = w->cd[i];
+        Py_ssize_t bucket = d < limit ? (Py_ssize_t)(d * scale) : nb;
+        if (bucket >= nb) bucket = d < limit ? nb - 1 : nb;
+        w->cb[i] = bucket;
+        count[bucket]++;
+    }
+    /* buckets 0..last hold at least k pairs */
+    total = 0;
+    for (last = 0; last < nb; last++) {
+        total += count[last];
+        if (total >= k) break;
+    }
+    /* starts of buckets 0..last, then scatter */
+    total = 0;
+    for (b = 0; b <= last; b++) {
+        Py_ssize_t c = count[b];
+        count[b] = total;
+        total += c;
+    }
+    for (i = 0; i < n; i++) {
+        Py_ssize_t bucket = w->cb[i];
+        if (bucket <= last) {
+            Py_ssize_t slot = count[bucket]++;
+            w->sd[slot] = w->cd[i];
+            w->si[slot] = w->ci[i];
         }
     }
-    { /* insertion sort of the rest */
-        Py_ssize_t i, j;
-        for (i = 1; i < n; i++) {
-            double x = v[i];
-            for (j = i; j > 0 && v[j - 1] > x; j--) v[j] = v[j - 1];
-            v[j] = x;
+    /* count[b] is now the end of bucket b: sort each bucket by (distance, index) */
+    {
+        Py_ssize_t begin = 0;
+        for (b = 0; b <= last; b++) {
+            Py_ssize_t end = count[b], x, y;
+            for (x = begin + 1; x < end; x++) {
+                double d = w->sd[x];
+                int64_t idx = w->si[x];
+                for (y = x; y > begin && (w->sd[y - 1] > d || (w->sd[y - 1] == d && w->si[y - 1] > idx)); y--) {
+                    w->sd[y] = w->sd[y - 1];
+                    w->si[y] = w->si[y - 1];
+                }
+                w->sd[y] = d;
+                w->si[y] = idx;
+            }
+            begin = end;
         }
-    }
-    return v[rank];
-}
-
-/* Sort pairs d[0..n), ix[0..n) by (distance, index): bottom-up merge sort, branch-free merges. */
-static void sort_pairs(double *d, int64_t *ix, Py_ssize_t n, double *td, int64_t *ti)
-{
-    Py_ssize_t width, i;
-    double *src_d = d, *dst_d = td;
-    int64_t *src_i = ix, *dst_i = ti;
-    for (width = 1; width < n; width *= 2) {
-        for (i = 0; i < n; i += 2 * width) {
-            Py_ssize_t a = i, a_end = i + width < n ? i + width : n;
-            Py_ssize_t b = a_end, b_end = i + 2 * width < n ? i + 2 * width : n, o = i;
-            while (a < a_end && b < b_end) {
-                int take_b = src_d[b] < src_d[a] || (src_d[b] == src_d[a] && src_i[b] < src_i[a]);
-                Py_ssize_t from = take_b ? b : a;
-                dst_d[o] = src_d[from];
-                dst_i[o] = src_i[from];
-                o++;
-                b += take_b;
-                a += !take_b;
-            }
-            while (a < a_end) {
-                dst_d[o] = src_d[a];
-                dst_i[o++] = src_i[a++];
-            }
-            while (b < b_end) {
-                dst_d[o] = src_d[b];
-                dst_i[o++] = src_i[b++];
-            }
-        }
-        { double *t = src_d; src_d = dst_d; dst_d = t; }
-        { int64_t *t = src_i; src_i = dst_i; dst_i = t; }
-    }
-    if (src_d != d) {
-        memcpy(d, src_d, (size_t)n * sizeof(double));
-        memcpy(ix, src_i, (size_t)n * sizeof(int64_t));
     }
 }
 
@@ -329,13 +308,12 @@ static Py_ssize_t scan_cell(const Grid *g, Py_ssize_t c, const double *q, int64_
 }
 
 /* The k nearest references of query q, skipping index `skip` (-1: none): gather candidates ring by ring
- * of cells until the k-th smallest distance is below what any unvisited cell can hold, then sort the
- * candidates up to that distance. */
+ * of cells until k of them are closer than any unvisited cell can be, then sort the first k. */
 static void knn_one(const Grid *g, const double *q, int64_t skip, Py_ssize_t k, Scratch *w, int64_t *out,
                     double *dist_out)
 {
-    Py_ssize_t cc[3], a, r, n = 0, max_r = 0, kept, selected, i;
-    double margin = INFINITY, limit = INFINITY, kth;
+    Py_ssize_t cc[3], a, r, n = 0, max_r = 0, i;
+    double margin = INFINITY, limit = INFINITY;
     for (a = 0; a < 3; a++) {
         double lo_face, hi_face, m;
         cc[a] = clamp_cell(q[a], g->lo[a], g->cell, g->dims[a]);
@@ -381,22 +359,12 @@ static void knn_one(const Grid *g, const double *q, int64_t skip, Py_ssize_t k, 
             if (closer >= k) break;
         }
     }
-    if (r > max_r) limit = INFINITY; /* every cell was visited: all candidates count */
-    /* The k-th smallest distance among the candidates under the limit (all of them if the whole grid
-     * was visited), then those up to it, sorted. */
-    selected = 0;
-    for (i = 0; i < n; i++) {
-        w->sel[selected] = w->cd[i];
-        selected += w->cd[i] < limit;
+    if (r > max_r) { /* every cell was visited: all candidates count */
+        limit = 0.0;
+        for (i = 0; i < n; i++) limit = w->cd[i] > limit ? w->cd[i] : limit;
+        limit = limit * 2.0 + 1.0;
     }
-    kth = select_rank(w->sel, selected, k - 1, w->sel + selected);
-    kept = 0;
-    for (i = 0; i < n; i++) {
-        w->sd[kept] = w->cd[i];
-        w->si[kept] = w->ci[i];
-        kept += w->cd[i] <= kth;
-    }
-    sort_pairs(w->sd, w->si, kept, w->td, w->ti);
+    bucket_sort_first(w, n, k, limit);
     memcpy(out, w->si, (size_t)k * sizeof(int64_t));
     if (dist_out) memcpy(dist_out, w->sd, (size_t)k * sizeof(double));
 }
