@@ -129,11 +129,19 @@ def _fastgeom_module():
 
 
 def _same_input(a, b) -> bool:
-    """Points and every pyramid table equal (normals to float32 rounding of the same neighbourhoods)."""
+    """The identity test's notion of equal: points and FPS levels equal, normals to float32 rounding,
+    kNN rows equal as sets and in order up to swaps of exactly equally distant neighbours."""
     same = np.array_equal(a.points[:, [0, 1, 2, 6, 7, 8]], b.points[:, [0, 1, 2, 6, 7, 8]])
     same &= np.allclose(a.normals, b.normals, rtol=0, atol=1e-6)
-    for x, y in zip((*a.levels, *a.edges, *a.self_edges), (*b.levels, *b.edges, *b.self_edges), strict=True):
-        same &= np.array_equal(x, y)
+    xyz = a.xyz.astype(np.float64)
+    for s in range(len(a.levels)):
+        same &= np.array_equal(a.levels[s], b.levels[s])
+        above = xyz[a.pyramid.absolute[s + 1]]
+        below = xyz[a.pyramid.absolute[s]]
+        for x, y, points in ((a.edges[s], b.edges[s], below), (a.self_edges[s], b.self_edges[s], above)):
+            same &= np.array_equal(np.sort(x, axis=1), np.sort(y, axis=1))
+            dist_x = ((points[x] - above[:, None, :]) ** 2).sum(axis=2)
+            same &= np.array_equal(dist_x, ((points[y] - above[:, None, :]) ** 2).sum(axis=2))
     return bool(same)
 
 

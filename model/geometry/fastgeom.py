@@ -100,20 +100,16 @@ def tie_tolerance(query: np.ndarray, dist: np.ndarray) -> np.ndarray:
 
 
 def tied_rows(
-    query: np.ndarray,
-    reference: np.ndarray,
-    nbr: np.ndarray,
-    dist: np.ndarray,
-    kept: int,
-    inner: bool = True,
+    query: np.ndarray, nbr: np.ndarray, dist: np.ndarray, kept: int, inner: bool = True
 ) -> np.ndarray:
     """bool [M]: rows of a knn() result [M x w] whose first `kept` columns numpy could choose differently.
 
-    A row is tied when its kept-th and (kept+1)-th distances (columns kept-1, kept; w > kept) are
-    (nearly) equal: which of them is kept is then up to numpy's tie-breaking. With inner, also when two
-    kept neighbours at different positions are nearly equally distant (their order could differ); equal
-    distances of identical points do not count, as either order gives the same table as a set of
-    points. Such rows are recomputed with numpy, so the table stays what numpy gives.
+    A row is tied when its kept-th and (kept+1)-th distances (columns kept-1, kept; w > kept) are equal
+    or nearly so: which of them is kept is then up to numpy's tie-breaking. With inner, also when two
+    kept neighbours are nearly but not exactly equally distant, as numpy's rounding could order them
+    the other way. Exactly equal distances inside a row are no tie here: ((dx^2 + dy^2) + dz^2) is how
+    the identity test measures distance too, and it accepts either order of equally distant neighbours.
+    Tied rows are recomputed with numpy, so the table stays what numpy gives.
     """
     tol = tie_tolerance(query, dist)
     gaps = np.diff(dist, axis=1)
@@ -121,8 +117,6 @@ def tied_rows(
     if nbr.shape[1] > kept:
         tied |= gaps[:, kept - 1] <= tol
     if inner and kept > 1:
-        rows, cols = np.nonzero(gaps[:, : kept - 1] <= tol[:, None])
-        if rows.size:
-            same = (reference[nbr[rows, cols]] == reference[nbr[rows, cols + 1]]).all(axis=1)
-            tied[rows[~same]] = True
+        inside = gaps[:, : kept - 1]
+        tied |= ((inside > 0.0) & (inside <= tol[:, None])).any(axis=1)
     return tied

@@ -82,10 +82,10 @@ def _compiled_knn(
         # Leaving the own index out of the search gives what both numpy paths keep: its k nearest others.
         width = min(k + 1, reference.shape[0] - 1)
         nbr, dist = fastgeom.knn(query, reference, width, skip=query_indices)
-        return np.ascontiguousarray(nbr[:, :k]), fastgeom.tied_rows(query, reference, nbr, dist, kept=k)
+        return np.ascontiguousarray(nbr[:, :k]), fastgeom.tied_rows(query, nbr, dist, kept=k)
     width = min(k + 2, reference.shape[0])
     nbr, dist = fastgeom.knn(query, reference, width)
-    tied = fastgeom.tied_rows(query, reference, nbr, dist, kept=k + 1)
+    tied = fastgeom.tied_rows(query, nbr, dist, kept=k + 1)
     # Which point is first (and dropped) is numpy's choice too when the first two are equally near.
     tied |= dist[:, 1] - dist[:, 0] <= fastgeom.tie_tolerance(query, dist)
     return np.ascontiguousarray(nbr[:, 1 : k + 1]), tied

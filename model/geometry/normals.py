@@ -59,7 +59,7 @@ def _neighbourhoods(points: np.ndarray, centres: np.ndarray, k: int) -> np.ndarr
     # One more than needed shows whether the k-th nearest ties with the next; the tree decides those
     # rows, so the neighbourhoods are the tree's exactly (a tied neighbour changes the normal).
     nbr, dist = fastgeom.knn(centres, points, min(k + 1, points.shape[0]))
-    tied = np.flatnonzero(fastgeom.tied_rows(centres, points, nbr, dist, kept=k, inner=False))
+    tied = np.flatnonzero(fastgeom.tied_rows(centres, nbr, dist, kept=k, inner=False))
     nbr = np.ascontiguousarray(nbr[:, :k])
     if tied.size:
         nbr[tied] = cKDTree(points).query(centres[tied], k=k)[1].reshape(tied.size, k)
