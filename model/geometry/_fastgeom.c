@@ -29,73 +29,6 @@
 #endif
 
 /* ---------------------------------------------------------------------------------------------- */
-/* Farthest point sampling                                                                        */
-/* ---------------------------------------------------------------------------------------------- */
-
-/* The running loop of FPS over centred points p [n x 3] with sq[j] = |p_j|^2 (both from numpy, so the
- * centring and the squared norms are numpy's own results). For chosen point c the numpy code computes
- * dist = [c, |c|^2, 1] . [-2p_j, 1, |p_j|^2]^T with dgemv_n on a [5 x n] matrix; OpenBLAS's SkylakeX
- * kernel evaluates element j of the 4-column blocks as fma(a2, c2, fma(a0, c0, a1 * c1)) + |c|^2 and
- * then adds the fifth column (|p_j|^2), and the last n % 4 elements (its scalar tail) as
- * fma(a2, c2, fma(a1, c1, a0 * c0)) + |c|^2 + |p_j|^2, with a = -2p (exact). Matched bit for bit
- * against np.dot on this machine's OpenBLAS (tests/geometry/test_fastgeom.py re-checks it). */
-#define FG_FPS_BODY                                                                                  \
-    {                                                                                                \
-        Py_ssize_t i, j;                                                                             \
-        Py_ssize_t body = total - (total % 4);                                                       \
-        Py_ssize_t current = 0;                                                                      \
-        for (j = 0; j < total; j++) min_dist[j] = INFINITY;                                          \
-        for (i = 0; i < n; i++) {                                                                    \
-            const double c0 = pts[3 * current], c1 = pts[3 * current + 1], c2 = pts[3 * current + 2];  \
-            const double csq = sq[current];                                                          \
-            double best = -INFINITY;                                                                 \
-            Py_ssize_t arg = 0;                                                                      \
-            chosen[i] = (int64_t)current;                                                            \
-            for (j = 0; j < total; j++) {                                                            \
-                const double a0 = -2.0 * pts[3 * j], a1 = -2.0 * pts[3 * j + 1];                     \
-                const double a2 = -2.0 * pts[3 * j + 2];                                             \
-                double acc, m;                                                                       \
-                if (j < body) {                                                                      \
-                    acc = fma(a2, c2, fma(a0, c0, a1 * c1));                                         \
-                } else {                                                                             \
-                    acc = fma(a2, c2, fma(a1, c1, a0 * c0));                                         \
-                }                                                                                    \
-                acc = (acc + csq) + sq[j];                                                           \
-                m = min_dist[j];                                                                     \
-                if (acc < m) m = acc;                                                                \
-                min_dist[j] = m;                                                                     \
-                if (m > best) {                                                                      \
-                    best = m;                                                                        \
-                    arg = j;                                                                         \
-                }                                                                                    \
-            }                                                                                        \
-            current = arg;                                                                           \
-        }                                                                                            \
-    }
-
-static void fps_generic(const double *pts, const double *sq, Py_ssize_t total, Py_ssize_t n,
-                        int64_t *chosen, double *min_dist) FG_FPS_BODY
-
-#ifdef FG_X86_DISPATCH
-/* Same code compiled with hardware FMA; without it fma() is a libm call per element. */
-__attribute__((target("fma"))) static void fps_fma(const double *pts, const double *sq, Py_ssize_t total,
-                                                   Py_ssize_t n, int64_t *chosen,
-                                                   double *min_dist) FG_FPS_BODY
-#endif
-
-static void fps_run(const double *pts, const double *sq, Py_ssize_t total, Py_ssize_t n, int64_t *chosen,
-                    double *min_dist)
-{
-#ifdef FG_X86_DISPATCH
-    if (__builtin_cpu_supports("fma")) {
-        fps_fma(pts, sq, total, n, chosen, min_dist);
-        return;
-    }
-#endif
-    fps_generic(pts, sq, total, n, chosen, min_dist);
-}
-
-/* ---------------------------------------------------------------------------------------------- */
 /* k nearest neighbours over a uniform grid                                                       */
 /* ---------------------------------------------------------------------------------------------- */
 
@@ -195,6 +128,143 @@ static int grid_build(Grid *g, const double *ref, Py_ssize_t nref, Py_ssize_t k)
     }
     free(cell_of);
     free(cursor);
+    return 1;
+}
+
+/* ---------------------------------------------------------------------------------------------- */
+/* Farthest point sampling                                                                        */
+/* ---------------------------------------------------------------------------------------------- */
+
+/* FPS over centred points p [n x 3] with sq[j] = |p_j|^2 (both from numpy, so the centring and the
+ * squared norms are numpy's own results). For chosen point c the numpy code computes
+ * dist = [c, |c|^2, 1] . [-2p_j, 1, |p_j|^2]^T with dgemv_n on a [5 x n] matrix; OpenBLAS's SkylakeX
+ * kernel evaluates element j of the 4-column blocks as fma(a2, c2, fma(a0, c0, a1 * c1)) + |c|^2 and
+ * then adds the fifth column (|p_j|^2), and the last n % 4 elements (its scalar tail) as
+ * fma(a2, c2, fma(a1, c1, a0 * c0)) + |c|^2 + |p_j|^2, with a = -2p (exact). Matched bit for bit
+ * against np.dot on the machine that recorded the reference (tests/geometry/test_preprocess_identity.py).
+ *
+ * Only the points whose running minimum can change are visited: the points are binned in a grid, and
+ * a cell is skipped when its box is farther from c than the largest running minimum inside it (plus a
+ * margin far above the rounding of the expanded form). A skipped point's distance would have been
+ * larger than its minimum, so every minimum, and the argmax (lowest index among equal maxima, as
+ * numpy's), are exactly those of the full loop. */
+#define FG_FPS_BODY                                                                                   \
+    {                                                                                                 \
+        Py_ssize_t i, c, s, cells = g->dims[0] * g->dims[1] * g->dims[2];                             \
+        Py_ssize_t body = total - (total % 4), current = 0;                                           \
+        for (s = 0; s < total; s++) min_dist[s] = INFINITY;                                           \
+        for (c = 0; c < cells; c++) {                                                                 \
+            cell_max[c] = INFINITY;                                                                   \
+            cell_arg[c] = g->start[c] < g->start[c + 1] ? g->order[g->start[c]] : -1;                 \
+        }                                                                                             \
+        for (i = 0; i < n; i++) {                                                                     \
+            const double c0 = pts[3 * current], c1 = pts[3 * current + 1], c2 = pts[3 * current + 2]; \
+            const double csq = sq[current];                                                           \
+            const double slack = 1e-12 * (1.0 + csq + max_sq);                                        \
+            double best = -INFINITY;                                                                  \
+            int64_t arg = -1;                                                                         \
+            Py_ssize_t cx, cy, cz;                                                                    \
+            chosen[i] = (int64_t)current;                                                             \
+            c = 0;                                                                                    \
+            for (cx = 0; cx < g->dims[0]; cx++) {                                                     \
+                double gx = gap(c0, g->lo[0], g->cell, cx);                                           \
+                for (cy = 0; cy < g->dims[1]; cy++) {                                                 \
+                    double gy = gap(c1, g->lo[1], g->cell, cy), gxy = gx * gx + gy * gy;              \
+                    for (cz = 0; cz < g->dims[2]; cz++, c++) {                                        \
+                        double gz, m;                                                                 \
+                        int64_t am;                                                                   \
+                        if (cell_arg[c] < 0) continue;                                                \
+                        gz = gap(c2, g->lo[2], g->cell, cz);                                          \
+                        if (!(gxy + gz * gz > cell_max[c] + slack)) {                                 \
+                            m = -INFINITY;                                                            \
+                            am = -1;                                                                  \
+                            for (s = g->start[c]; s < g->start[c + 1]; s++) {                         \
+                                const Py_ssize_t j = (Py_ssize_t)g->order[s];                         \
+                                const double a0 = -2.0 * pts[3 * j], a1 = -2.0 * pts[3 * j + 1];      \
+                                const double a2 = -2.0 * pts[3 * j + 2];                              \
+                                double acc, v;                                                        \
+                                if (j < body) {                                                       \
+                                    acc = fma(a2, c2, fma(a0, c0, a1 * c1));                          \
+                                } else {                                                              \
+                                    acc = fma(a2, c2, fma(a1, c1, a0 * c0));                          \
+                                }                                                                     \
+                                acc = (acc + csq) + sq[j];                                            \
+                                v = min_dist[s];                                                      \
+                                if (acc < v) v = acc;                                                 \
+                                min_dist[s] = v;                                                      \
+                                if (v > m) { /* members ascend by index: first of equal maxima */     \
+                                    m = v;                                                            \
+                                    am = (int64_t)j;                                                  \
+                                }                                                                     \
+                            }                                                                         \
+                            cell_max[c] = m;                                                          \
+                            cell_arg[c] = am;                                                         \
+                        }                                                                             \
+                        if (cell_max[c] > best || (cell_max[c] == best && cell_arg[c] < arg)) {       \
+                            best = cell_max[c];                                                       \
+                            arg = cell_arg[c];                                                        \
+                        }                                                                             \
+                    }                                                                                 \
+                }                                                                                     \
+            }                                                                                         \
+            current = (Py_ssize_t)arg;                                                                \
+        }                                                                                             \
+    }
+
+/* Distance from coordinate v to cell `index` of an axis (0 inside), shrunk a little so that rounding
+ * in the binning can never make it exceed the true distance of a member. */
+static double gap(double v, double lo, double cell, Py_ssize_t index)
+{
+    double a = lo + (double)index * cell, b = a + cell, d = 0.0;
+    if (v < a) d = a - v;
+    if (v > b) d = v - b;
+    d -= 1e-9 * cell;
+    return d > 0.0 ? d : 0.0;
+}
+
+static void fps_generic(const Grid *g, const double *pts, const double *sq, double max_sq, Py_ssize_t total,
+                        Py_ssize_t n, int64_t *chosen, double *min_dist, double *cell_max,
+                        int64_t *cell_arg) FG_FPS_BODY
+
+#ifdef FG_X86_DISPATCH
+/* Same code compiled with hardware FMA; without it fma() is a libm call per element. */
+__attribute__((target("fma"))) static void fps_fma(const Grid *g, const double *pts, const double *sq,
+                                                   double max_sq, Py_ssize_t total, Py_ssize_t n,
+                                                   int64_t *chosen, double *min_dist, double *cell_max,
+                                                   int64_t *cell_arg) FG_FPS_BODY
+#endif
+
+/* Returns 0 on allocation failure. About 8 points per cell: few enough to skip most of the cloud once
+ * the sampled points are dense, enough that scanning the cells costs little. */
+static int fps_run(const double *pts, const double *sq, Py_ssize_t total, Py_ssize_t n, int64_t *chosen)
+{
+    Grid g;
+    Py_ssize_t cells, j;
+    double *min_dist, *cell_max, max_sq = 0.0;
+    int64_t *cell_arg;
+    if (!grid_build(&g, pts, total, 8 * 27 < total ? 8 * 27 : total)) return 0;
+    cells = g.dims[0] * g.dims[1] * g.dims[2];
+    min_dist = (double *)malloc((size_t)total * sizeof(double));
+    cell_max = (double *)malloc((size_t)cells * sizeof(double));
+    cell_arg = (int64_t *)malloc((size_t)cells * sizeof(int64_t));
+    if (!min_dist || !cell_max || !cell_arg) {
+        free(min_dist);
+        free(cell_max);
+        free(cell_arg);
+        grid_free(&g);
+        return 0;
+    }
+    for (j = 0; j < total; j++) max_sq = sq[j] > max_sq ? sq[j] : max_sq;
+#ifdef FG_X86_DISPATCH
+    if (__builtin_cpu_supports("fma"))
+        fps_fma(&g, pts, sq, max_sq, total, n, chosen, min_dist, cell_max, cell_arg);
+    else
+#endif
+        fps_generic(&g, pts, sq, max_sq, total, n, chosen, min_dist, cell_max, cell_arg);
+    free(min_dist);
+    free(cell_max);
+    free(cell_arg);
+    grid_free(&g);
     return 1;
 }
 
@@ -406,7 +476,6 @@ static PyObject *py_fps(PyObject *self, PyObject *args)
     PyObject *o_pts, *o_sq, *o_out;
     Py_buffer b_pts, b_sq, b_out;
     Py_ssize_t total, n;
-    double *min_dist;
     (void)self;
     if (!PyArg_ParseTuple(args, "OOO", &o_pts, &o_sq, &o_out)) return NULL;
     if (PyObject_GetBuffer(o_sq, &b_sq, PyBUF_C_CONTIGUOUS) != 0) return NULL;
@@ -433,14 +502,16 @@ static PyObject *py_fps(PyObject *self, PyObject *args)
         PyErr_Format(PyExc_ValueError, "cannot sample %zd points from %zd", n, total);
         goto fail;
     }
-    min_dist = (double *)malloc((size_t)total * sizeof(double));
-    if (!min_dist) {
-        PyErr_NoMemory();
-        goto fail;
+    {
+        int ok;
+        Py_BEGIN_ALLOW_THREADS ok = fps_run((const double *)b_pts.buf, (const double *)b_sq.buf, total, n,
+                                            (int64_t *)b_out.buf);
+        Py_END_ALLOW_THREADS if (!ok)
+        {
+            PyErr_NoMemory();
+            goto fail;
+        }
     }
-    Py_BEGIN_ALLOW_THREADS fps_run((const double *)b_pts.buf, (const double *)b_sq.buf, total, n,
-                                   (int64_t *)b_out.buf, min_dist);
-    Py_END_ALLOW_THREADS free(min_dist);
     PyBuffer_Release(&b_pts);
     PyBuffer_Release(&b_sq);
     PyBuffer_Release(&b_out);

@@ -53,9 +53,12 @@ def test_the_extension_is_built_where_a_compiler_exists() -> None:
 
 
 @compiled
-@pytest.mark.parametrize(("total", "n"), [(3000, 800), (800, 300), (1001, 300), (1503, 100), (20, 20)])
+@pytest.mark.parametrize(
+    ("total", "n"), [(3000, 800), (800, 300), (1001, 300), (1503, 100), (20, 20), (20_000, 1500)]
+)
 def test_fps_equals_the_numpy_loop(total: int, n: int) -> None:
-    # Sizes that are not multiples of 4 exercise the kernel's tail arithmetic.
+    # Sizes that are not multiples of 4 exercise the kernel's tail arithmetic; the large cloud its
+    # pruning of cells that cannot change.
     xyz = _cloud(total, total)
     fast = farthest_point_sampling(xyz, n)
     with fastgeom.numpy_only():
