@@ -11,12 +11,14 @@ router = APIRouter(tags=["operations"])
 
 
 @router.get("/healthz", name="healthz")
+@router.head("/healthz", include_in_schema=False)  # load balancers probe with HEAD
 async def healthz() -> dict[str, str]:
     """Liveness: 200 while the process serves HTTP."""
     return {"status": "ok"}
 
 
 @router.get("/readyz", name="readyz", responses={503: ERRORS[503]})
+@router.head("/readyz", include_in_schema=False)
 async def readyz(ctx: Ctx) -> dict[str, object]:
     """Readiness: 200 once the model and the maps are loaded, else a 503 problem."""
     recognizer = ctx.require_recognizer()

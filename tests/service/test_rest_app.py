@@ -251,6 +251,7 @@ def test_readyz_metrics_and_openapi(client) -> None:
     spec = client.get("/openapi.json").json()
     assert {"/v1/maps", "/v1/maps/{map_id}/frames", "/v1/maps/{map_id}/localize"} <= set(spec["paths"])
     assert client.get("/docs").status_code == 200
+    assert client.head("/healthz").status_code == 200 and client.head("/readyz").status_code == 200
 
 
 def test_readyz_is_503_when_the_model_cannot_load(make_app, tmp_path) -> None:
