@@ -609,7 +609,7 @@ static PyMethodDef methods[] = {
 
 static struct PyModuleDef module = {
     PyModuleDef_HEAD_INIT, "_fastgeom", "Compiled FPS and kNN kernels of model.geometry (see fastgeom.py).",
-    -1, methods,
+    -1, methods, NULL, NULL, NULL, NULL,
 };
 
 PyMODINIT_FUNC PyInit__fastgeom(void) { return PyModule_Create(&module); }
