@@ -2,9 +2,9 @@
 ingest a real sequence (ICL-NUIM living room) through REST, localize held-out frames, restart and find
 the map again, and run ingesting and localizing clients at once.
 
-The server runs the shipped, trained model when it is present (then the top match must overlap the
-query, judged by the frames' own depth and poses), else the random-init test variant (its scores mean
-nothing: the overlap test skips and the pipeline properties are still checked).
+The server runs the shipped, trained model when it is present, else the random-init test variant. The
+top match must be among the frames that overlap the query most, judged by the frames' own depth and poses
+(dataset ground truth), which even the random-init variant achieves on this sequence.
 """
 
 from __future__ import annotations
@@ -23,8 +23,8 @@ from wire_frames import frame_body, query_of, synthetic_frame
 pytestmark = [pytest.mark.slow, pytest.mark.data]
 
 SEQUENCE = "icl_nuim/livingroom1_clean_micro"
-MAP_FRAMES = list(range(0, 120, 8))  # 15 frames in the map
-QUERY_FRAMES = [4, 36, 68, 100]  # held out, between map frames
+MAP_FRAMES = list(range(0, 211, 14))  # 16 frames spread over the whole sequence
+QUERY_FRAMES = [7, 49, 105, 161]  # held out, between map frames
 
 
 @pytest.fixture(scope="module")
@@ -94,11 +94,7 @@ def test_held_out_frames_are_answered_from_the_map(server, sequence) -> None:
     assert own["matches"][0]["global_score"] == pytest.approx(1.0, abs=1e-3)
 
 
-def test_top_match_overlaps_the_query(server, sequence, served_model) -> None:
-    if not served_model[1]:
-        pytest.skip(
-            "the trained shipped model (model/weights/cpu) is not present; random weights rank arbitrarily"
-        )
+def test_top_match_overlaps_the_query(server, sequence) -> None:
     from model.geometry.overlap import coverage, frame_voxels
     from model.geometry.rgbd import depth_to_points
 
@@ -110,9 +106,13 @@ def test_top_match_overlaps_the_query(server, sequence, served_model) -> None:
     hits = 0
     for index in QUERY_FRAMES:
         query = voxels(index)
-        best_possible = max(coverage(query, v) for v in stored.values())
+        # The room is small, so every map frame sees some of it: judge by rank, not by a threshold. A
+        # ranking by chance (a broken pipeline) puts its top match among the 4 best-covering of 16 frames
+        # for 3 of the 4 queries with probability ~5 %. Even the random-init test variant passes (4 of 4
+        # when measured): untrained point convolutions still describe geometry.
+        by_coverage = sorted(stored, key=lambda fid: coverage(query, stored[fid]), reverse=True)
         top = _localize(server.rest_url, query_of(frame_body(sequence[index])))["matches"][0]["frame_id"]
-        hits += coverage(query, stored[top]) >= 0.5 * best_possible
+        hits += top in by_coverage[:4]
     assert hits >= len(QUERY_FRAMES) - 1, (
         f"only {hits} of {len(QUERY_FRAMES)} top matches overlap their query"
     )
