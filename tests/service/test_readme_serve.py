@@ -60,3 +60,11 @@ def test_readme_main_command_serves(model_dir: Path, shipped_model_dir: Path | N
         process.terminate()
         assert process.wait(timeout=30) == 0
         process.stdout.close()
+
+
+def test_serve_without_a_model_says_what_to_do(tmp_path: Path) -> None:
+    env = server_process.quiet_env({"PLACEREC_MODEL_DIR": str(tmp_path / "no-model")})
+    cmd = [*server_process.placerec_cli(), "serve", "--store", str(tmp_path / "s"), "--http-port", "0"]
+    done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)
+    assert done.returncode == 2
+    assert "model folder" in done.stderr and "--model-dir" in done.stderr
