@@ -145,6 +145,7 @@ class Recognizer:
         self._lock = threading.Lock()
         self._dims = self._model_dims()
         self._refresher: MapRefresher | None = None
+        self._closed = False
 
     def watch_store(self, interval_s: float) -> None:
         """Pick up commits of other processes to the open maps every `interval_s` (see MapRefresher)."""
@@ -297,7 +298,8 @@ class Recognizer:
         return self._summary(map_id)
 
     def close(self) -> None:
-        """Close every open map (writes index caches that are behind)."""
+        """Close every open map (writes index caches that are behind); /readyz says 503 from here on."""
+        self._closed = True
         if self._refresher is not None:
             self._refresher.stop()
         with self._lock:
@@ -550,9 +552,6 @@ class Recognizer:
         """What /readyz reports: the model fingerprint and the open maps. Raises Unavailable if closed."""
         with self._lock:
             names = sorted(self._maps)
-        if self.runtime is None:
-            raise Unavailable("the model is not loaded")
+        if self._closed:
+            raise Unavailable("the service is shutting down")
         return {"model_fingerprint": self.fingerprint, "maps": names}
-
-
-RecognizerFactory = Callable[[Settings], Recognizer]
