@@ -315,9 +315,14 @@ static void bucket_sort_first(Scratch *w, Py_ssize_t n, Py_ssize_t k, double lim
     scale = (double)nb / limit;
     memset(count, 0, (size_t)(nb + 1) * sizeof(Py_ssize_t));
     for (i = 0; i < n; i++) {
-        double d = w->cd[i];
-        Py_ssize_t bucket = d < limit ? (Py_ssize_t)(d * scale) : nb;
-        if (bucket >= nb) bucket = d < limit ? nb - 1 : nb;
+        /* select-style arithmetic rather than branches: about half the candidates lie past the limit,
+         * in no predictable order */
+        double d = w->cd[i], x = d * scale;
+        Py_ssize_t bucket;
+        x = x < (double)nb ? x : (double)nb;
+        bucket = (Py_ssize_t)x;
+        bucket = bucket < nb ? bucket : nb - 1;
+        bucket = d < limit ? bucket : nb;
         w->cb[i] = bucket;
         count[bucket]++;
     }
