@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import shutil
+import sysconfig
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -46,8 +48,13 @@ def test_numpy_only_switches_off_and_restores() -> None:
     assert fastgeom.enabled() == before
 
 
-@pytest.mark.skipif(shutil.which("gcc") is None and shutil.which("cc") is None, reason="no C compiler")
-def test_the_extension_is_built_where_a_compiler_exists() -> None:
+_CAN_BUILD = (shutil.which("gcc") or shutil.which("cc")) is not None and (
+    Path(sysconfig.get_paths()["include"]) / "Python.h"
+).exists()
+
+
+@pytest.mark.skipif(not _CAN_BUILD, reason="no C compiler or no Python headers: the numpy path is used")
+def test_the_extension_is_built_where_it_can_be() -> None:
     # `pip install -e .` builds it as an optional extension: a failed build would silently fall back.
     assert fastgeom.enabled(), "model.geometry._fastgeom did not build (see the pip install log)"
 
