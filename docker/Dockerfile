@@ -5,8 +5,13 @@
 # there (or set PLACEREC_MODEL_DIR) to serve a different one.
 
 FROM python:3.11-slim AS build
+# A C compiler in the build stage only: setup.py builds the optional model.geometry._fastgeom kernels
+# (FPS, kNN), which the final stage then carries as a compiled module without the compiler.
+RUN apt-get update \
+    && apt-get install -y --no-install-recommends gcc libc6-dev \
+    && rm -rf /var/lib/apt/lists/*
 WORKDIR /src
-COPY pyproject.toml README.md ./
+COPY pyproject.toml setup.py README.md ./
 COPY service ./service
 COPY model ./model
 COPY index ./index

@@ -63,6 +63,10 @@ def test_final_stage_is_slim_non_root_and_torch_free() -> None:
     text = DOCKERFILE.read_text()
     assert '".[serve]"' in text and "train" not in text and "torch" not in text.replace("no torch", "")
     assert any(word == "HEALTHCHECK" for word, _ in stage)
+    # The build context holds what `pip install .` needs, setup.py (compiled kernels) included.
+    copied = " ".join(rest for word, rest in _instructions(text) if word == "COPY")
+    for needed in ("pyproject.toml", "setup.py", "README.md", "service", "model", "index", "proto"):
+        assert needed in copied and f"!{needed}" in (ROOT / "docker" / "Dockerfile.dockerignore").read_text()
     env = _env(stage)
     assert env["PLACEREC_STORE"] == "/data" and env["PLACEREC_HOST"] == "0.0.0.0"
 
