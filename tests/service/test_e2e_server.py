@@ -2,9 +2,10 @@
 ingest a real sequence (ICL-NUIM living room) through REST, localize held-out frames, restart and find
 the map again, and run ingesting and localizing clients at once.
 
-The server runs the shipped, trained model when it is present, else the random-init test variant. The
-top match must be among the frames that overlap the query most, judged by the frames' own depth and poses
-(dataset ground truth), which even the random-init variant achieves on this sequence.
+The server runs the seeded random-init `test` variant (a fixed, deterministic model), so these tests check the
+serving pipeline, not the quality of whichever weights are shipped (the model card reports that). The top
+match must be among the frames that overlap the query most, judged by the frames' own depth and poses
+(dataset ground truth): untrained point convolutions still describe geometry, and this model achieves it.
 """
 
 from __future__ import annotations
@@ -35,9 +36,10 @@ def sequence(shared_data: Path):
 
 
 @pytest.fixture(scope="module")
-def served_model(model_dir: Path, shipped_model_dir: Path | None) -> tuple[Path, bool]:
-    """(model folder, trained?) the servers of this module run."""
-    return (shipped_model_dir, True) if shipped_model_dir is not None else (model_dir, False)
+def served_model(model_dir: Path) -> tuple[Path, bool]:
+    """(model folder, trained?) the servers of this module run: the seeded test variant, whose behaviour
+    on this sequence is fixed (the shipped model changes with every training run)."""
+    return model_dir, False
 
 
 @pytest.fixture(scope="module")
@@ -109,7 +111,7 @@ def test_top_match_overlaps_the_query(server, sequence) -> None:
         # The room is small, so every map frame sees some of it: judge by rank, not by a threshold. A
         # ranking by chance (a broken pipeline) puts its top match among the 4 best-covering of 16 frames
         # for 3 of the 4 queries with probability ~5 %. Measured: 4 of 4 with the random-init test variant
-        # (untrained point convolutions still describe geometry), 3 of 4 with the first shipped cpu model.
+        # (untrained point convolutions still describe geometry).
         by_coverage = sorted(stored, key=lambda fid: coverage(query, stored[fid]), reverse=True)
         # Global retrieval order (rerank=false): this checks the serving pipeline (descriptor -> FAISS ->
         # ids -> stored frames), not the reranker's quality, which the model's evaluation reports. (With
