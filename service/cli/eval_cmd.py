@@ -61,6 +61,21 @@ def evaluate(
         Path | None, typer.Option(help="Pyramid cache root (default <dataset>/cache).")
     ] = None,
     threads: Annotated[int, typer.Option(min=0, help="torch threads (0: torch's default).")] = 0,
+    pose: Annotated[
+        bool,
+        typer.Option(
+            "--pose",
+            help="Relocalization instead of recall: pose errors per --data map, each map queried by the "
+            "others' frames as out-of-map queries (pose_report.json, pose_cdf.png, rejection.png).",
+        ),
+    ] = False,
+    calibrate_on: Annotated[
+        list[Path] | None,
+        typer.Option(
+            help="With --pose: a --data map the rejection is calibrated on (repeatable; default: the "
+            "first); the other maps are held out."
+        ),
+    ] = None,
 ) -> None:
     """Evaluate: export predictions, then Recall@K (strict and loose GT), chance, timings, plot."""
     from model.checkpoint import CheckpointError, read_checkpoint
@@ -72,6 +87,9 @@ def evaluate(
     from model.training.threads import host_info, set_threads
 
     set_threads(threads)
+    if pose:
+        _evaluate_poses(data, checkpoint, split, out, rerank_top, max_queries, cache_dir, calibrate_on)
+        return
     try:
         started = time.perf_counter()
         ckpt = read_checkpoint(checkpoint)
@@ -133,3 +151,59 @@ def evaluate(
         f"strict GT: {line}"
     )
     typer.echo(f"wrote {json_path} and {png}")
+
+
+def _evaluate_poses(
+    data: list[Path],
+    checkpoint: Path,
+    split: str,
+    out: Path,
+    rerank_top: int,
+    max_queries: int | None,
+    cache_dir: Path | None,
+    calibrate_on: list[Path] | None,
+) -> None:
+    """placerec eval --pose (model/evaluation/pose_eval.py)."""
+    from model.checkpoint import CheckpointError, read_checkpoint
+    from model.config_json import config_to_dict
+    from model.evaluation.pose_eval import PoseEvalConfig, evaluate_poses, write_pose_report
+    from model.training.frame_table import DatasetError, DatasetSelection, FrameTable
+    from model.training.threads import host_info
+
+    try:
+        ckpt = read_checkpoint(checkpoint)
+        model = ckpt.build()
+        roots = [Path(d).resolve() for d in data]
+        table = FrameTable.load(
+            [DatasetSelection(r, (split,), "query") for r in roots], ckpt.config.preprocess.pyramid, cache_dir
+        )
+        maps = {r.name: [k for k, s in enumerate(table.scenes) if s.dataset == r.name] for r in roots}
+        cfg = PoseEvalConfig(rerank_top=rerank_top, max_queries=max_queries if max_queries else 60)
+        calib = [Path(c).resolve().name for c in calibrate_on] if calibrate_on else [roots[0].name]
+        report = evaluate_poses(cfg, model, table, maps, {r.name: r for r in roots}, out, calib)
+        report["config"] = {
+            "checkpoint": str(Path(checkpoint).resolve()),
+            "fingerprint": ckpt.fingerprint,
+            "data": [str(r) for r in roots],
+            "split": split,
+            "pose_eval": config_to_dict(cfg),
+            "host": host_info(),
+        }
+        json_path, pngs = write_pose_report(report, out)
+    except (DatasetError, CheckpointError, ValueError, KeyError, FileNotFoundError) as error:
+        raise _fail(error) from None
+    for name, block in report["pose"].items():
+        line = ", ".join(
+            f"{kind} median {block[kind]['median_translation_m'] * 100:.1f} cm / "
+            f"{block[kind]['median_rotation_deg']:.1f} deg, 5cm/5deg {block[kind]['within_5cm_5deg']:.2f}"
+            for kind in ("top", "consensus", "oracle")
+        )
+        typer.echo(f"{name}: {line}")
+    rej = report.get("rejection")
+    if rej and "held_out_point" in rej:
+        p = rej["held_out_point"]
+        typer.echo(
+            f"rejection (calibrated on {rej['calibrated_on']}): held-out precision {p['precision']:.3f}, "
+            f"recall {p['recall']:.3f}, out-of-map rejected {p['out_of_map_rejected']:.3f}"
+        )
+    typer.echo(f"wrote {json_path} and {', '.join(str(p) for p in pngs)}")
