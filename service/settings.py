@@ -68,12 +68,17 @@ class Settings(BaseSettings):
         0.8, ge=-1.0, le=1.0, description="Global score needed for LOCALIZED when rerank=false."
     )
     pose_candidates: int = Field(1, ge=1, le=20, description="Best matches the pose is estimated against.")
-    # Geometric criteria of a LOCALIZED answer with a pose (registration.RejectionConfig's defaults,
-    # uncalibrated; issue 8 calibrates them on data).
-    pose_min_inliers: float | None = Field(8.0, description="RANSAC inliers needed (None: off).")
-    pose_min_fitness: float | None = Field(0.3, description="Share of query points ICP explains (None: off).")
+    # Geometric criteria of a LOCALIZED answer with a pose: the operating point calibrated at precision
+    # >= 0.95 for the shipped cpu model (model card, "Relocalization (pose)"), from
+    #   placerec eval --pose --data /work/runs/ds_icl_dense --data /work/runs/ds_tum --data /work/runs/ds_synth
+    #     --calibrate-on /work/runs/ds_tum --calibrate-on /work/runs/ds_synth --max-queries 75
+    # (rmse did not help on that data, so its check is off).
+    pose_min_inliers: float | None = Field(5.5, description="RANSAC inliers needed (None: off).")
+    pose_min_fitness: float | None = Field(
+        0.63625, description="Share of query points ICP explains (None: off)."
+    )
     pose_max_rmse: float | None = Field(
-        0.03, description="Largest ICP point-to-plane rmse, metres (None: off)."
+        None, description="Largest ICP point-to-plane rmse, metres (None: off)."
     )
     refresh_interval_s: float = Field(
         2.0, ge=0, description="Seconds between checks for other processes' commits to open maps (0: off)."
