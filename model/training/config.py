@@ -48,6 +48,10 @@ class TrainConfig:
     val_every: epochs between validation recalls (0: only at the end of a stage).
     bn_batches: training-like batches whose BatchNorm statistics are averaged before validation, mining
     and the checkpoints meant for use (model.training.batch_norm).
+    freeze_batchnorm: keep every BatchNorm layer in eval mode while training, so it is a fixed affine map
+    (running statistics never updated; its scale and shift still learn). For short runs with small
+    batches: batch statistics over 2 samples couple the frames of a batch, and an untrained encoder's
+    eval-mode descriptors retrieve better than its train-mode ones (see model/weights/MODEL_CARD.md).
     """
 
     recipe: Recipe = "joint"
@@ -64,6 +68,7 @@ class TrainConfig:
     log_every: int = 10
     checkpoint_minutes: float = 5.0
     bn_batches: int = 12
+    freeze_batchnorm: bool = False
     sampling: SamplingConfig = field(default_factory=SamplingConfig)
     mining: MiningConfig = field(default_factory=MiningConfig)
     loss: GlobalLossConfig = field(default_factory=GlobalLossConfig)

@@ -37,7 +37,7 @@ from model.checkpoint import read_checkpoint, save_checkpoint
 from model.config_json import config_to_dict
 from model.cscpr import CSCPRModel
 from model.training.augment import augment_points
-from model.training.batch_norm import recalibrated
+from model.training.batch_norm import batch_norms, recalibrated
 from model.training.config import TrainConfig
 from model.training.embedding import embed_frames
 from model.training.frame_table import FrameTable
@@ -254,7 +254,10 @@ class Trainer:
     # ---- validation --------------------------------------------------------------------------------
     def _precise(self, stage: str, epoch: int) -> CSCPRModel:
         """A copy of the model with recomputed BatchNorm statistics (batch_norm.py), from training-like
-        batches drawn with their own seeded generator (the training draws are untouched)."""
+        batches drawn with their own seeded generator (the training draws are untouched). With frozen
+        BatchNorm the statistics never change, so the model itself is what is used."""
+        if self.cfg.freeze_batchnorm:
+            return self.model
         rng = _rng(self.cfg, stage, epoch, 4_000_000 + self.state.step_in_epoch)
 
         def make_batch(_: int) -> dict[str, torch.Tensor]:
@@ -321,6 +324,9 @@ class Trainer:
         points = [augment_points(self.table.network_points(f), cfg.augment, rng) for f in frames]
         batch = {k: torch.from_numpy(v) for k, v in self.table.batch(frames, points).items()}
         b, per = len(samples), 1 + 2 * p
+        if cfg.freeze_batchnorm:
+            for layer in batch_norms(self.model):  # fixed affine maps (see TrainConfig.freeze_batchnorm)
+                layer.eval()
         if stage == "joint":
             emb = self.model.embed(batch)
             desc = emb.descriptor

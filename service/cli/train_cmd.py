@@ -54,6 +54,9 @@ def train(
     seed: Annotated[int, typer.Option(help="Seeds model init, sampling and augmentation.")] = 0,
     lr: Annotated[float, typer.Option(help="Initial learning rate (cosine to --lr-min).")] = 1e-4,
     lr_min: Annotated[float, typer.Option(help="Final learning rate.")] = 1e-7,
+    freeze_batchnorm: Annotated[
+        bool, typer.Option(help="Keep BatchNorm layers as fixed affine maps (eval mode) while training.")
+    ] = False,
     min_positives: Annotated[
         int,
         typer.Option(min=1, help="Queries need this many positives (fewer than 3 are drawn with repeats)."),
@@ -107,6 +110,7 @@ def train(
             epochs=epochs,
             batch_size=batch_size,
             lr=lr,
+            freeze_batchnorm=freeze_batchnorm,
             lr_min=lr_min,
             seed=seed,
             max_minutes=max_minutes,

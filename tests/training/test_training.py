@@ -115,3 +115,24 @@ def test_resume_continues_exactly_like_the_uninterrupted_run(
     assert a.keys() == b.keys()
     for key in a:
         torch.testing.assert_close(a[key], b[key], rtol=0, atol=0, msg=key)
+
+
+def test_frozen_batchnorm_keeps_the_statistics_and_still_learns(table: FrameTable, tmp_path: Path) -> None:
+    from model.training.batch_norm import batch_norms
+
+    torch.manual_seed(0)
+    initial = CSCPRModel(VARIANT)
+    stats = [(b.running_mean.clone(), b.running_var.clone()) for b in batch_norms(initial)]
+    cfg = _cfg(freeze_batchnorm=True, epochs=1, max_steps=4, mining=MiningConfig(every=0))
+    result = train(VARIANT, cfg, table, np.arange(len(table)), tmp_path / "run", progress=False)
+    trained = load_model(tmp_path / "run" / "last.pt")
+    layers = batch_norms(trained)
+    assert layers and len(layers) == len(stats)
+    for layer, (mean, var) in zip(layers, stats, strict=True):
+        assert torch.equal(layer.running_mean, mean) and torch.equal(layer.running_var, var)
+    moved = [
+        not torch.equal(a, b)
+        for a, b in zip(initial.state_dict().values(), trained.state_dict().values(), strict=True)
+    ]
+    assert any(moved), "no weight changed"
+    assert result.best.is_file()
