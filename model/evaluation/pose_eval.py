@@ -574,6 +574,7 @@ def evaluate_poses(
             return model.rerank(centres[q], centres[torch.from_numpy(rows)]).numpy()
 
     coverage = _coverage_lookup(table, roots)
+
     def subset(f: np.ndarray) -> np.ndarray:
         # a fresh generator per set: a map's queries do not depend on the order of the maps
         if cfg.max_queries is None or len(f) <= cfg.max_queries:
