@@ -5,10 +5,12 @@ RANSAC + point-to-plane ICP against each candidate's stored points give query ca
 camera, chained with the candidate's stored pose to the query's camera -> map pose (4x4, metres,
 OpenCV axes). With several candidates the agreeing estimates are combined (consensus).
 
-Decision (registration.decide): LOCALIZED when the best match's score reaches the score threshold of
-the ranking used (`Settings.localize_threshold` for CSCC scores, `Settings.global_threshold` with
-rerank=false) and, when a pose was asked for, the pose passes the geometric criteria of
-`RejectionConfig` (inliers, ICP fitness, rmse). Without a pose only the score criterion applies.
+Decision (registration.decide): when a pose was asked for, LOCALIZED when the pose passes the geometric
+criteria of `RejectionConfig` (inliers, ICP fitness, rmse), the operating point calibrated on data with
+the score checks off (model card, "Relocalization (pose)"); a score gate on top would move it off that
+point. Without a pose (return_pose=false) the best match's score must reach the threshold of the
+ranking used (`Settings.localize_threshold` for CSCC scores, `Settings.global_threshold` with
+rerank=false).
 """
 
 from __future__ import annotations
@@ -122,11 +124,14 @@ class PoseStep:
         """(localized, reasons it is not) for the best match's scores and the pose (None: not asked)."""
         if score is None:
             return False, ("the map has no frames",)
-        cfg = replace(
-            self.rejection if pose is not None else self.rejection.scores_only(),
-            min_rerank_score=score_threshold if reranked else None,
-            min_global_score=None if reranked else score_threshold,
-        )
+        if pose is not None:
+            cfg = replace(self.rejection, min_rerank_score=None, min_global_score=None)
+        else:
+            cfg = replace(
+                self.rejection.scores_only(),
+                min_rerank_score=score_threshold if reranked else None,
+                min_global_score=None if reranked else score_threshold,
+            )
         features = RejectionFeatures(
             rerank_score=score if reranked else float("nan"),
             global_score=float("nan") if global_score is None else global_score,

@@ -10,10 +10,11 @@ Nothing a bad request sends changes stored data: every frame of an ingest batch 
 and validated against the map's record schema before the one commit of the valid ones, and a rejected
 frame is reported per frame.
 
-Decision: a query is LOCALIZED when its best match's score reaches `Settings.localize_threshold`
-(CSCC score in (0, 1)) or, with rerank=false, `Settings.global_threshold` (cosine in [-1, 1]); when a
-pose is estimated, it must also pass the geometric criteria of `service.pose_step` (inliers, fitness,
-rmse); NOT_LOCALIZED answers list the criteria that failed (`reasons`).
+Decision: with a pose (return_pose, the default) a query is LOCALIZED when its pose passes the
+calibrated geometric criteria of `service.pose_step` (inliers, fitness, rmse); without one, when its
+best match's score reaches `Settings.localize_threshold` (CSCC score in (0, 1)) or, with rerank=false,
+`Settings.global_threshold` (cosine in [-1, 1]). NOT_LOCALIZED answers list the criteria that failed
+(`reasons`).
 """
 
 from __future__ import annotations

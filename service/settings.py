@@ -4,8 +4,10 @@ Environment variables use the prefix ``PLACEREC_`` and the nested delimiter ``__
 ``PLACEREC_STORE=/data``, ``PLACEREC_HTTP_PORT=0`` (0 picks a free port), ``PLACEREC_API_KEYS='["k1 read:*"]'``.
 Settings name artifacts and runtime knobs, never the architecture (that travels with the model folder).
 
-The localization decision (`localize_threshold`, `global_threshold`) is documented on the fields:
-a query is LOCALIZED when its best match scores at least the threshold of the score it is ranked by.
+The localization decision is documented on the fields: with a pose, the calibrated geometric criteria
+(`pose_min_inliers`, `pose_min_fitness`, `pose_max_rmse`) decide; without one (return_pose=false), the
+best match must score at least the threshold of the score it is ranked by (`localize_threshold`,
+`global_threshold`).
 """
 
 from __future__ import annotations
@@ -58,7 +60,9 @@ class Settings(BaseSettings):
     top_k: int = Field(5, ge=1, le=1000, description="Default matches returned per query.")
     max_top_n: int = Field(200, ge=1, description="Largest top_n a client may ask for.")
     # CSCC scores are sigmoid outputs in (0, 1): "same place" probability of the pair as trained.
-    # 0.5 is the decision boundary the classifier was trained on; calibrated later on data (issue 8).
+    # 0.5 is the decision boundary the classifier was trained on. It decides only requests without a pose
+    # (return_pose=false); with a pose the calibrated geometric criteria below decide (service.pose_step).
+    # Not calibrated: the shipped model's top scores sit at 0.37-0.41 for every query (model card).
     localize_threshold: float = Field(
         0.5, ge=0.0, le=1.0, description="Rerank score of the best match needed for LOCALIZED."
     )
