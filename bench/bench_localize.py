@@ -40,6 +40,8 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests" / "service"))
 
 import server_process  # noqa: E402
+from latency_stats import percentiles  # noqa: E402
+from synthetic_map import append_synthetic_frames  # noqa: E402
 from wire_frames import frame_body, query_of  # noqa: E402
 
 MAP = "bench"
@@ -47,19 +49,6 @@ DATA = ROOT / ".." / "shared" / "data"
 QUERY_SEQUENCE = ("tum", DATA / "tum" / "rgbd_dataset_freiburg1_xyz_first10")
 INGEST_SEQUENCE = ("redwood", DATA / "icl_nuim" / "livingroom1_clean_micro")
 STAGES = ("decode", "preprocess", "embed", "search", "rerank", "fetch", "pose", "total")
-
-
-def percentiles(values: list[float]) -> dict[str, float | int | None]:
-    """p50 / p99 / mean (milliseconds, 0.01) and the sample size; None when empty."""
-    if not values:
-        return {"p50": None, "p99": None, "mean": None, "n": 0}
-    arr = np.asarray(values, dtype=np.float64)
-    return {
-        "p50": round(float(np.percentile(arr, 50)), 2),
-        "p99": round(float(np.percentile(arr, 99)), 2),
-        "mean": round(float(arr.mean()), 2),
-        "n": int(arr.size),
-    }
 
 
 def model_folder(arg: str | None, tmp: Path) -> tuple[Path, str]:
@@ -77,7 +66,7 @@ def model_folder(arg: str | None, tmp: Path) -> tuple[Path, str]:
 
 def build_map(store: Path, model: Path, frames: int, points: int, seed: int = 0, batch: int = 1000) -> float:
     """Create map MAP for the model's fingerprint and shapes and fill it with `frames` synthetic records."""
-    from index import FrameRecord, Intrinsics, MapConfig, MapStore
+    from index import MapConfig, MapStore
     from service.runtime import ModelRuntime
 
     runtime = ModelRuntime.from_dir(model)
@@ -88,35 +77,11 @@ def build_map(store: Path, model: Path, frames: int, points: int, seed: int = 0,
         centre_dim=runtime.centre_dim,
         max_points=runtime.preprocess_config.num_points,
     )
-    rng = np.random.default_rng(seed)
     started = time.perf_counter()
     mapstore = MapStore(store)
     mapstore.create_map(MAP, cfg)
-    k = Intrinsics(517.3, 516.5, 318.6, 255.3, 640, 480)
     with mapstore.open_map(MAP) as m:
-        for start in range(0, frames, batch):
-            n = min(batch, frames - start)
-            desc = rng.standard_normal((n, cfg.descriptor_dim), dtype=np.float32)
-            desc /= np.linalg.norm(desc, axis=1, keepdims=True)
-            centres = rng.standard_normal((n, cfg.num_centres, cfg.centre_dim), dtype=np.float32)
-            centres /= np.linalg.norm(centres, axis=2, keepdims=True)
-            xyz = rng.uniform(-3, 3, (n, cfg.num_centres, 3)).astype(np.float32)
-            pts = rng.uniform(-1, 1, (n, min(points, cfg.max_points), 9)).astype(np.float16)
-            m.add_frames(
-                [
-                    FrameRecord(
-                        frame_id=f"synthetic-{start + i:06d}",
-                        pose=np.eye(4),
-                        intrinsics=k,
-                        model_fingerprint=cfg.model_fingerprint,
-                        descriptor=desc[i],
-                        centres=centres[i].astype(np.float16),
-                        centre_xyz=xyz[i],
-                        points=pts[i],
-                    )
-                    for i in range(n)
-                ]
-            )
+        append_synthetic_frames(m, frames, points, seed, batch)
         m.compact()
     return time.perf_counter() - started
 

@@ -40,6 +40,8 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests" / "service" / "grpc"))
 
 from grpc_harness import start_server, stop_server  # noqa: E402
+from latency_stats import percentiles  # noqa: E402
+from synthetic_map import append_synthetic_frames  # noqa: E402
 
 from proto.placerec.v1 import placerec_pb2 as pb  # noqa: E402
 from service.cli.batch_inputs import from_source  # noqa: E402
@@ -49,19 +51,6 @@ from service.grpc.frame_messages import frame_to_proto  # noqa: E402
 MAP = "bench"
 QUERY_SEQUENCE = ROOT / ".." / "shared" / "data" / "tum" / "rgbd_dataset_freiburg1_xyz_first10"
 STAGES = ("decode", "preprocess", "embed", "search", "rerank", "pose", "total")
-
-
-def percentiles(values: list[float]) -> dict[str, float | None]:
-    """p50 / p99 / mean of a sample (None when empty), milliseconds rounded to 0.01."""
-    if not values:
-        return {"p50": None, "p99": None, "mean": None, "n": 0}
-    arr = np.asarray(values, dtype=np.float64)
-    return {
-        "p50": round(float(np.percentile(arr, 50)), 2),
-        "p99": round(float(np.percentile(arr, 99)), 2),
-        "mean": round(float(arr.mean()), 2),
-        "n": int(arr.size),
-    }
 
 
 def model_folder(arg: str | None, tmp: Path, env: dict[str, str]) -> tuple[Path, str]:
@@ -81,37 +70,11 @@ def model_folder(arg: str | None, tmp: Path, env: dict[str, str]) -> tuple[Path,
 
 def fill_map(store: Path, frames: int, points: int, seed: int = 0, batch: int = 1000) -> float:
     """Append `frames` synthetic records to map MAP (created by the server, so the config is the model's)."""
-    from index import FrameRecord, Intrinsics, MapStore
+    from index import MapStore
 
-    rng = np.random.default_rng(seed)
     started = time.perf_counter()
     with MapStore(store).open_map(MAP) as m:
-        cfg = m.config
-        k = Intrinsics(517.3, 516.5, 318.6, 255.3, 640, 480)
-        for start in range(0, frames, batch):
-            n = min(batch, frames - start)
-            desc = rng.standard_normal((n, cfg.descriptor_dim), dtype=np.float32)
-            desc /= np.linalg.norm(desc, axis=1, keepdims=True)
-            centres = rng.standard_normal((n, cfg.num_centres, cfg.centre_dim), dtype=np.float32)
-            centres /= np.linalg.norm(centres, axis=2, keepdims=True)
-            xyz = rng.uniform(-3, 3, (n, cfg.num_centres, 3)).astype(np.float32)
-            pts = rng.uniform(-1, 1, (n, min(points, cfg.max_points), 9)).astype(np.float16)
-            pose = np.eye(4)
-            m.add_frames(
-                [
-                    FrameRecord(
-                        frame_id=f"synthetic-{start + i:06d}",
-                        pose=pose,
-                        intrinsics=k,
-                        model_fingerprint=cfg.model_fingerprint,
-                        descriptor=desc[i],
-                        centres=centres[i].astype(np.float16),
-                        centre_xyz=xyz[i],
-                        points=pts[i],
-                    )
-                    for i in range(n)
-                ]
-            )
+        append_synthetic_frames(m, frames, points, seed, batch)
     return time.perf_counter() - started
 
 
