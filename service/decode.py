@@ -13,6 +13,7 @@ import io
 import math
 import uuid
 import warnings
+from concurrent.futures import Executor
 from dataclasses import dataclass
 
 import numpy as np
@@ -194,9 +195,11 @@ def _image_size(frame: FrameInput, intrinsics: Intrinsics) -> tuple[int, int]:
 
 
 def decode_frame(
-    frame: FrameInput, limits: DecodeLimits, *, need_pose: bool = False
+    frame: FrameInput, limits: DecodeLimits, *, need_pose: bool = False, executor: Executor | None = None
 ) -> RGBDFrame | DecodedPoints:
     """Validate and decode one frame. `need_pose`: ingestion requires a pose, queries ignore it.
+    `executor` (a thread pool) decodes the colour image while this thread decodes the depth image; PIL
+    releases the GIL while decoding, so on an idle multi-core machine that hides the shorter of the two.
 
     Returns RGBDFrame (depth [H x W] uint16, color [h x w x 3] uint8 or None) or DecodedPoints.
     Raises InvalidInput / TooLarge naming the field.
@@ -239,8 +242,19 @@ def decode_frame(
     scale = _finite_number(frame.depth_scale, "depth_scale")
     if scale <= 0:
         raise InvalidInput(f"depth_scale must be > 0 (depth units per metre), got {scale}", "depth_scale")
-    depth = decode_depth(frame.depth, limits)
-    color = None if frame.color is None else decode_colour(frame.color, limits)
+    pending = None
+    if executor is not None and frame.color is not None:
+        pending = executor.submit(decode_colour, frame.color, limits)
+    try:
+        depth = decode_depth(frame.depth, limits)
+    except BaseException:
+        if pending is not None:
+            pending.cancel()
+        raise  # the depth's error is reported first, as without an executor
+    if pending is not None:
+        color = pending.result()
+    else:
+        color = None if frame.color is None else decode_colour(frame.color, limits)
     if frame.image_size is not None and tuple(frame.image_size) != (depth.shape[1], depth.shape[0]):
         raise InvalidInput(
             f"image_size {tuple(frame.image_size)} differs from the depth image's {depth.shape[1]} x "

@@ -23,6 +23,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -70,6 +71,9 @@ class RecognizerConfig:
     global_threshold: float = 0.8
     max_frames_per_request: int = 64
     limits: DecodeLimits = DecodeLimits()
+    # Threads lent to requests for the independent halves of their decode and preprocessing (0: none,
+    # each request runs sequentially on its own worker thread).
+    stage_threads: int = 0
 
     @classmethod
     def from_settings(cls, settings: Settings) -> RecognizerConfig:
@@ -82,6 +86,7 @@ class RecognizerConfig:
             global_threshold=settings.global_threshold,
             max_frames_per_request=settings.max_frames_per_request,
             limits=DecodeLimits(max_image_pixels=settings.max_image_pixels, max_points=settings.max_points),
+            stage_threads=settings.worker_threads if settings.parallel_stages else 0,
         )
 
 
@@ -147,6 +152,12 @@ class Recognizer:
         self._dims = self._model_dims()
         self._refresher: MapRefresher | None = None
         self._closed = False
+        # One helper per request worker, so a request never waits for another request's helper.
+        self._helpers = (
+            ThreadPoolExecutor(config.stage_threads, thread_name_prefix="placerec-stage")
+            if config.stage_threads > 0
+            else None
+        )
 
     def watch_store(self, interval_s: float) -> None:
         """Pick up commits of other processes to the open maps every `interval_s` (see MapRefresher)."""
@@ -307,6 +318,8 @@ class Recognizer:
             maps, self._maps = list(self._maps.values()), {}
         for m in maps:
             m.close()
+        if self._helpers is not None:
+            self._helpers.shutdown(wait=False, cancel_futures=True)
 
     # frames --------------------------------------------------------------------------------------
     def _network_input(self, decoded: RGBDFrame | DecodedPoints) -> NetworkInput:
@@ -314,8 +327,8 @@ class Recognizer:
         field = "points.xyz" if isinstance(decoded, DecodedPoints) else "depth"
         try:
             if isinstance(decoded, DecodedPoints):
-                return preprocess_points(decoded.xyz, decoded.rgb, cfg)
-            return preprocess_frame(decoded, cfg)
+                return preprocess_points(decoded.xyz, decoded.rgb, cfg, executor=self._helpers)
+            return preprocess_frame(decoded, cfg, executor=self._helpers)
         except TooLittleGeometryError as exc:
             raise InvalidInput(f"{field}: {exc}", field) from exc
         except GeometryError as exc:
@@ -389,7 +402,7 @@ class Recognizer:
         for i, frame in enumerate(frames):
             try:
                 with watch.stage("decode"):
-                    decoded = decode_frame(frame, self.config.limits, need_pose=True)
+                    decoded = decode_frame(frame, self.config.limits, need_pose=True, executor=self._helpers)
                 if decoded.frame_id in seen:
                     raise InvalidInput(
                         f"frame_id {decoded.frame_id!r} appears twice in this request", "frame_id"
@@ -479,7 +492,7 @@ class Recognizer:
         m = self._serving_map(map_id)
         watch = _Stopwatch(check)
         with watch.stage("decode"):
-            decoded = decode_frame(query, self.config.limits)
+            decoded = decode_frame(query, self.config.limits, executor=self._helpers)
         with watch.stage("preprocess"):
             net = self._network_input(decoded)
         with watch.stage("embed"):

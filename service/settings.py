@@ -48,6 +48,11 @@ class Settings(BaseSettings):
     )
     intra_op_threads: int = Field(1, ge=1, description="ONNX Runtime threads per inference.")
     worker_threads: int = Field(4, ge=1, description="Threads running recognizer calls for both transports.")
+    parallel_stages: bool = Field(
+        True,
+        description="Decode depth and colour, and compute normals and the sampling pyramid, on two threads "
+        "per request (same results; lower latency when a core is free).",
+    )
     max_body_bytes: int = Field(
         64 * 1024 * 1024, ge=1024, description="Largest request body (REST) / message (gRPC), bytes."
     )

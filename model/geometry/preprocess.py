@@ -22,6 +22,7 @@ possible, so points are drawn rather than repeated).
 from __future__ import annotations
 
 import math
+from concurrent.futures import Executor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -233,22 +234,28 @@ def preprocess_points(
     rgb: np.ndarray | None = None,
     cfg: PreprocessConfig | None = None,
     rng: np.random.Generator | None = None,
+    executor: Executor | None = None,
 ) -> NetworkInput:
     """A camera-frame cloud -> NetworkInput (for clients that send points instead of depth).
 
     xyz [N x 3] metres in the camera frame (OpenCV axes; the camera at the origin looking along +z);
     rgb [N x 3] float in [0, 1], uint8, or None (zeros). Points outside min_range < z <= max_range are
     dropped, as from a depth image. rng overrides the seeded draw (e.g. a fresh subset per epoch).
+    executor: see preprocess_frame.
     Raises InvalidPointsError (bad shape, NaN/inf) and TooLittleGeometryError.
     """
     cfg = PreprocessConfig() if cfg is None else cfg
     xyz, rgb = _validated_points(xyz, rgb)
     in_range = (xyz[:, 2] > cfg.min_range) & (xyz[:, 2] <= cfg.max_range)
-    return _network_input(xyz[in_range], rgb[in_range], cfg, rng)
+    return _network_input(xyz[in_range], rgb[in_range], cfg, rng, executor)
 
 
 def _network_input(
-    xyz: np.ndarray, rgb: np.ndarray, cfg: PreprocessConfig, rng: np.random.Generator | None
+    xyz: np.ndarray,
+    rgb: np.ndarray,
+    cfg: PreprocessConfig,
+    rng: np.random.Generator | None,
+    executor: Executor | None = None,
 ) -> NetworkInput:
     """The tail shared by both entry points: in-range xyz [N x 3], rgb [N x 3] float32 -> NetworkInput."""
     if xyz.shape[0] < cfg.min_points:
@@ -267,23 +274,32 @@ def _network_input(
     # were drawn nor on repeats of a point when the frame is short of points; they are only evaluated at
     # the drawn points (a fifth less work than all of them).
     drawn, inverse = np.unique(idx, return_inverse=True)
-    normals = estimate_normals(vox_xyz, k=cfg.normal_k, at=drawn)[inverse]
-    points = np.concatenate([vox_xyz[idx], normals, vox_rgb[idx]], axis=1)
+    xyz_drawn = vox_xyz[idx]
+    # The normals and the pyramid depend on the positions only, and both kernels release the GIL: with
+    # an executor they run side by side (same results, about the shorter one's time less latency).
+    pending = None if executor is None else executor.submit(estimate_normals, vox_xyz, cfg.normal_k, at=drawn)
+    pyramid = build_pyramid(xyz_drawn, cfg.pyramid)
+    at_drawn = estimate_normals(vox_xyz, k=cfg.normal_k, at=drawn) if pending is None else pending.result()
+    points = np.concatenate([xyz_drawn, at_drawn[inverse], vox_rgb[idx]], axis=1)
     points.flags.writeable = False
-    pyramid = build_pyramid(points[:, 0:3], cfg.pyramid)
     return NetworkInput(
         points=points, pyramid=pyramid, voxel_size=float(voxel), num_distinct=int(vox_xyz.shape[0])
     )
 
 
 def preprocess_frame(
-    frame: RGBDFrame, cfg: PreprocessConfig | None = None, rng: np.random.Generator | None = None
+    frame: RGBDFrame,
+    cfg: PreprocessConfig | None = None,
+    rng: np.random.Generator | None = None,
+    executor: Executor | None = None,
 ) -> NetworkInput:
     """An RGB-D frame -> NetworkInput: depth back-projected with the frame's own intrinsics.
 
     Invalid depth (0, 65535, NaN, inf, outside min_range < z <= max_range) is dropped; colour of another
     resolution is sampled at the matching pixel; a frame without colour gets rgb = 0.
-    Same frame + same cfg (seed) -> identical output. Raises GeometryError subclasses.
+    Same frame + same cfg (seed) -> identical output, with or without `executor` (a thread pool that
+    computes the normals while this thread builds the pyramid: lower latency on an idle multi-core
+    machine). Raises GeometryError subclasses.
     """
     cfg = PreprocessConfig() if cfg is None else cfg
     height, width = frame.shape
@@ -297,4 +313,4 @@ def preprocess_frame(
         stride=pixel_stride(height, width, cfg.max_pixels),
     )
     # depth_to_points already dropped invalid and out-of-range depth, and its points are finite.
-    return _network_input(cloud.xyz, cloud.rgb, cfg, rng)
+    return _network_input(cloud.xyz, cloud.rgb, cfg, rng, executor)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -198,3 +199,15 @@ if __name__ == "__main__":
     write_reference(
         Path(sys.argv[1]) if len(sys.argv) > 1 else Path(__file__).parents[2] / ".." / "shared" / "data"
     )
+
+
+@pytest.mark.parametrize("name", SYNTHETIC_CASES)
+def test_the_two_thread_path_reproduces_the_reference(name: str) -> None:
+    # With an executor the normals run beside the pyramid; the output must not change.
+    ref = load_reference(name)
+    with ThreadPoolExecutor(1) as pool:
+        if "input_xyz" in ref:
+            inp = preprocess_points(ref["input_xyz"], ref["input_rgb"], PreprocessConfig(), executor=pool)
+        else:
+            inp = preprocess_frame(room_box_frame(), PreprocessConfig(), executor=pool)
+    assert_matches_reference(inp, ref)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -114,3 +115,26 @@ def test_ingestion_needs_a_pose_and_oversized_images_are_refused_unread() -> Non
     with pytest.raises(TooLarge) as too_big:
         decode_frame(GOOD, DecodeLimits(max_image_pixels=100))
     assert too_big.value.field == "depth"
+
+
+def test_decoding_on_two_threads_gives_the_same_frame() -> None:
+    colour = np.random.default_rng(0).integers(0, 256, (24, 32, 3), dtype=np.uint8)
+    frame = FrameInput(frame_id="b", depth=_png(DEPTH), color=_png(colour), intrinsics=K)
+    with ThreadPoolExecutor(1) as pool:
+        both = decode_frame(frame, DecodeLimits(), executor=pool)
+        # both images broken: the depth's error is the one reported, as on one thread
+        with pytest.raises(InvalidInput) as err:
+            decode_frame(
+                FrameInput(frame_id="c", depth=b"junk", color=b"junk", intrinsics=K),
+                DecodeLimits(),
+                executor=pool,
+            )
+        with pytest.raises(InvalidInput) as colour_err:
+            decode_frame(
+                FrameInput(frame_id="d", depth=_png(DEPTH), color=b"junk", intrinsics=K),
+                DecodeLimits(),
+                executor=pool,
+            )
+    one = decode_frame(frame, DecodeLimits())
+    assert np.array_equal(both.depth, one.depth) and np.array_equal(both.color, colour)
+    assert err.value.field == "depth" and colour_err.value.field == "color"
