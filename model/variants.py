@@ -90,8 +90,22 @@ CPU_ENCODER = EncoderConfig(
     head_dim=16,
     reducer_neighbours=(16, 16, None, None),
 )
+# Two departures from the authors' reranker settings, both found by training it (issue 5): with the
+# authors' init (trunc-normal std 0.02) these 32-64-channel layers start with a constant score and SCC
+# gradients of ~1e-10, and with masked pairs counted as l_c(0) (lc_zero) the ~10 000 masked pairs
+# outweigh the 64 kept ones as soon as l_c's biases move: in both cases the reranking BCE stays at the
+# entropy of the positives' base rate (0.6616 for 3 positives + 5 negatives) for hundreds of steps at
+# lr 1e-3. With 1/sqrt(fan_in) weights and the paper's wording for masked pairs (excluded) it falls
+# (0.63 after 150 steps on the same data). Neither changes the parameter count or the cost.
 CPU_RERANKER = RerankerConfig(
-    dense_dim=CPU_ENCODER.tap_dim, heads=2, head_dim=32, max_matches=64, cscc_hidden=32, score_hidden=32
+    dense_dim=CPU_ENCODER.tap_dim,
+    heads=2,
+    head_dim=32,
+    max_matches=64,
+    cscc_hidden=32,
+    score_hidden=32,
+    masked_pairs="excluded",
+    init_std=None,
 )
 
 TEST_ENCODER = EncoderConfig(

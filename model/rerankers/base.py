@@ -12,13 +12,14 @@ from model.networks.mlp import init_linear
 from model.rerankers.config import RerankerConfig
 
 
-def init_linear_weights(module: nn.Module, std: float) -> None:
-    """Truncated-normal(std) weights and zero biases on every nn.Linear below module (the authors'
-    ``Model._init_weights``). Zero biases make l_c(0) = 0 at init, so masked CSCC pairs contribute
+def init_linear_weights(module: nn.Module, std: float | None) -> None:
+    """Truncated-normal weights and zero biases on every nn.Linear below module: std `std` (the
+    authors' ``Model._init_weights``) or, when None, 1/sqrt(fan_in) per layer (see
+    RerankerConfig.init_std). Zero biases make l_c(0) = 0 at init, so masked CSCC pairs contribute
     nothing until training moves the biases."""
     for m in module.modules():
         if isinstance(m, nn.Linear):
-            init_linear(m, std)
+            init_linear(m, m.in_features**-0.5 if std is None else std)
 
 
 def gather_centres(points: torch.Tensor, centre_nbrs: torch.Tensor) -> torch.Tensor:

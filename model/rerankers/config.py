@@ -47,7 +47,11 @@ class RerankerConfig:
     num_centres: centres per frame (pyramid level 3), M.
     centre_knn: tap points averaged into each centre (edges[2] width), K.
     norm_eps: epsilon of SCC's frame GroupNorm (torch's GroupNorm default).
-    init_std: std of the truncated-normal init of every Linear weight (biases start at 0).
+    init_std: std of the truncated-normal init of every Linear weight (biases start at 0); 0.02 is the
+        authors'. None: 1 / sqrt(fan_in) per layer instead. With narrow layers (the cpu variant's 32-64
+        channels) std 0.02 shrinks the signal ~10x per layer over the ~9 layers from the taps to the
+        score, so the score starts constant and the SCC layers get gradients of ~1e-10; the reranker
+        then only learns the positives' base rate (see model/variants.py).
     attn_self_layers, attn_cross_layers: blocks of the "attention" kind (self-attention within each frame,
         then bidirectional cross-attention between query and candidate).
     attn_mlp_ratio: feed-forward hidden units of each attention block = int(centre width * ratio).
@@ -66,7 +70,7 @@ class RerankerConfig:
     num_centres: int = 100
     centre_knn: int = 20
     norm_eps: float = 1e-5
-    init_std: float = 0.02
+    init_std: float | None = 0.02
     attn_self_layers: int = 2
     attn_cross_layers: int = 2
     attn_mlp_ratio: float = 2.0
@@ -76,6 +80,8 @@ class RerankerConfig:
             raise ValueError(f"kind must be one of {KINDS}, got {self.kind!r}")
         if self.masked_pairs not in ("lc_zero", "excluded"):
             raise ValueError(f"masked_pairs must be 'lc_zero' or 'excluded', got {self.masked_pairs!r}")
+        if self.init_std is not None and not self.init_std > 0:
+            raise ValueError(f"init_std must be > 0 or None (1/sqrt(fan_in)), got {self.init_std!r}")
         if self.cscc_impl not in ("fast", "naive"):
             raise ValueError(f"cscc_impl must be 'fast' or 'naive', got {self.cscc_impl!r}")
         for name in (
