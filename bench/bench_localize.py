@@ -3,7 +3,8 @@
 Builds a map of `--frames` synthetic records (random unit descriptors and centres at the model's shapes,
 `--points` stored points each, written straight into the store: search and the CSCC rerank of N
 candidates cost what they cost on a real map of that size), starts `placerec serve` on it (127.0.0.1,
-free ports, `--workers` recognizer threads, 1 ONNX thread per inference) and queries it over REST with
+free ports, `--workers` recognizer threads, `--threads` ONNX threads per inference (1), each request's
+decode and preprocessing on two threads unless `--sequential-stages`) and queries it over REST with
 real frames (TUM fr1/xyz from ../shared/data, encoded as a client sends them: depth 16-bit PNG, colour
 JPEG, base64 JSON), top_n = `--top-n` (20):
 
@@ -213,6 +214,12 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=8, help="Frames per ingest request.")
     parser.add_argument("--workers", type=int, default=2, help="Recognizer worker threads of the server.")
     parser.add_argument("--no-pose", action="store_true", help="Queries with return_pose=false.")
+    parser.add_argument("--threads", type=int, default=1, help="ONNX Runtime intra-op threads per inference.")
+    parser.add_argument(
+        "--sequential-stages",
+        action="store_true",
+        help="Serve with parallel_stages off (each request's decode and preprocessing on one thread).",
+    )
     parser.add_argument("--model-dir", default=None)
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
@@ -230,7 +237,11 @@ def main() -> None:
         ]
         started = time.perf_counter()
         server = server_process.start(
-            tmp / "store", model, tmp / "server.log", args=["--workers", str(args.workers), "--threads", "1"]
+            tmp / "store",
+            model,
+            tmp / "server.log",
+            env={"PLACEREC_PARALLEL_STAGES": "false" if args.sequential_stages else "true"},
+            args=["--workers", str(args.workers), "--threads", str(args.threads)],
         )
         ready_s = time.perf_counter() - started
         try:
@@ -243,6 +254,8 @@ def main() -> None:
                 "map_fill_s": round(fill_s, 2),
                 "server_ready_s": round(ready_s, 2),
                 "top_n": args.top_n,
+                "intra_op_threads": args.threads,
+                "parallel_stages": not args.sequential_stages,
                 "return_pose": not args.no_pose,
                 "workers": args.workers,
                 "latency": latency(server.rest_url, bodies, args.queries),

@@ -26,6 +26,11 @@ class RerankStageConfig:
     max_frames: run stage 2 on a seeded random subset of this many training frames (queries, their
     retrieval and candidates all within it; None = all): the encoder pass that caches their taps is
     the stage's main cost on a CPU.
+    balance_datasets: draw each epoch's queries (with replacement, as many as there are) so that each
+    dataset's share is proportional to the square root of its query count rather than to the count.
+    A few real scenes beside many synthetic ones otherwise give the reranker ~6 % real queries (~22 %
+    this way), and it learns to prefer synthetic-looking candidates; equal shares would instead give a
+    3-frame dataset a third of all queries.
     """
 
     epochs: int = 4
@@ -35,6 +40,7 @@ class RerankStageConfig:
     retrieval_top: int = 20
     share: float = 0.2
     max_frames: int | None = None
+    balance_datasets: bool = False
 
 
 @dataclass(frozen=True)

@@ -125,3 +125,11 @@ class TripletSampler:
     def epoch(self, rng: np.random.Generator) -> np.ndarray:
         """The queries of one epoch, shuffled (a random subset of epoch_size() of them)."""
         return rng.permutation(self.queries)[: self.epoch_size()]
+
+
+def sqrt_shares(groups: np.ndarray) -> np.ndarray:
+    """Sampling probabilities [N] of N items labelled groups [N]: each group's total share is
+    proportional to the square root of its size (between one share per item and one per group)."""
+    _, which, counts = np.unique(groups, return_inverse=True, return_counts=True)
+    weights = 1.0 / np.sqrt(counts[which])
+    return weights / weights.sum()

@@ -44,7 +44,7 @@ from model.training.frame_table import FrameTable
 from model.training.losses import global_loss, rerank_loss
 from model.training.mining import mine_pools, mining_frames
 from model.training.run_log import RunLog, plot_curves
-from model.training.sampling import TripletSampler
+from model.training.sampling import TripletSampler, sqrt_shares
 from model.training.schedule import cosine_lr
 from model.training.validation import ValidationSet, validate
 from model.variants import ModelConfig
@@ -425,7 +425,11 @@ class Trainer:
     def _batches(self, stage: str, epoch: int) -> Iterator[tuple[int, np.ndarray]]:
         rng = _rng(self.cfg, stage, epoch, 1_000_000)
         if stage == "rerank":
-            order = rng.permutation(self._rerank_queries()[1])
+            queries = self._rerank_queries()[1]
+            if self.cfg.stage2.balance_datasets:
+                order = rng.choice(queries, size=len(queries), p=self._dataset_balance(queries))
+            else:
+                order = rng.permutation(queries)
         else:
             order = self.sampler.epoch(rng)
         batch = self.cfg.stage2.batch_size if stage == "rerank" else self.cfg.batch_size
@@ -433,6 +437,12 @@ class Trainer:
             part = order[i * batch : (i + 1) * batch]
             if len(part):
                 yield i, part
+
+    def _dataset_balance(self, queries: np.ndarray) -> np.ndarray:
+        """Probabilities [Q]: each dataset's total share proportional to sqrt(its query count)."""
+        return sqrt_shares(
+            np.array([self.table.scenes[int(self.table.scene_of[q])].dataset for q in queries])
+        )
 
     def _enter_stage(self, stage: str) -> None:
         if stage == "rerank" and "global" in self.stages:

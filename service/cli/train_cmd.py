@@ -71,6 +71,10 @@ def train(
         int | None,
         typer.Option(min=2, help="Reranker stage on this many random training frames (default: all)."),
     ] = None,
+    rerank_balance: Annotated[
+        bool,
+        typer.Option(help="Reranker stage: each dataset's share of the queries grows as sqrt(its size)."),
+    ] = False,
     mining_every: Annotated[
         int, typer.Option(min=0, help="Mine hard negatives every N epochs (0: never).")
     ] = 2,
@@ -124,6 +128,7 @@ def train(
                 batch_size=rerank_batch_size,
                 share=rerank_share,
                 max_frames=rerank_frames,
+                balance_datasets=rerank_balance,
             ),
         )
         if rerank_loss not in ("bce", "softmax_ce"):

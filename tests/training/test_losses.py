@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
 from model.training.losses import circle_loss, global_loss, rerank_loss, triplet_loss
+from model.training.sampling import sqrt_shares
 
 
 def _unit(*v: float) -> torch.Tensor:
@@ -50,3 +52,12 @@ def test_rerank_losses() -> None:
     assert rerank_loss(scores, labels, "softmax_ce").item() == pytest.approx(ce, rel=1e-5)
     with pytest.raises(ValueError):
         rerank_loss(scores, labels, "hinge")  # type: ignore[arg-type]
+
+
+def test_sqrt_shares_give_each_group_a_share_growing_as_the_root_of_its_size() -> None:
+    groups = np.array(["synthetic"] * 900 + ["real"] * 100)
+    p = sqrt_shares(groups)
+    assert p.shape == (1000,) and abs(p.sum() - 1.0) < 1e-12
+    real, synthetic = p[groups == "real"].sum(), p[groups == "synthetic"].sum()
+    assert abs(real / synthetic - (100**0.5) / (900**0.5)) < 1e-9  # 1 : 3, not 1 : 9 as by frame
+    assert np.allclose(p[groups == "real"], p[groups == "real"][0])  # uniform within a group
