@@ -606,14 +606,184 @@ static PyObject *py_knn(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
+/* ---------------------------------------------------------------------------------------------- */
+/* PCA normals                                                                                    */
+/* ---------------------------------------------------------------------------------------------- */
+
+/* The normal at each centre from its k neighbours: the covariance of the neighbourhood (mean removed)
+ * and its smallest eigenvector in the closed form of normals.smallest_eigenvectors (trigonometric
+ * solution of the characteristic cubic, then the longest of three cross products of rows of
+ * cov - lambda I), flipped to face the viewpoint. Rows where that form is ill-conditioned are flagged
+ * and left for numpy's eigh (normals.py), as the numpy path does. Same operations as numpy's up to
+ * summation order, so results agree to rounding (~1e-15), not bit for bit. */
+static void normal_one(const double *pts, const int64_t *nbr, Py_ssize_t k, const double *view, double *out,
+                       int8_t *unstable, double *cov_out)
+{
+    double mx = 0.0, my = 0.0, mz = 0.0, c[6] = {0.0, 0.0, 0.0, 0.0, 0.0, 0.0};
+    double a, b, cc, d, e, f, mean, off, spread, safe, b00, b11, b22, b01, b12, b02, det, angle, smallest;
+    double r[3][3], cr[3][3], sq[3], best_sq, scale, nrm, to0, to1, to2;
+    const double *self;
+    Py_ssize_t j, best, t;
+    for (j = 0; j < k; j++) {
+        const double *p = pts + 3 * nbr[j];
+        mx += p[0];
+        my += p[1];
+        mz += p[2];
+    }
+    mx /= (double)k;
+    my /= (double)k;
+    mz /= (double)k;
+    for (j = 0; j < k; j++) {
+        const double *p = pts + 3 * nbr[j];
+        double x = p[0] - mx, y = p[1] - my, z = p[2] - mz;
+        c[0] += x * x;
+        c[1] += y * y;
+        c[2] += z * z;
+        c[3] += x * y;
+        c[4] += y * z;
+        c[5] += x * z;
+    }
+    a = c[0], b = c[1], cc = c[2], d = c[3], e = c[4], f = c[5];
+    cov_out[0] = a, cov_out[1] = d, cov_out[2] = f;
+    cov_out[3] = d, cov_out[4] = b, cov_out[5] = e;
+    cov_out[6] = f, cov_out[7] = e, cov_out[8] = cc;
+    mean = (a + b + cc) / 3.0;
+    off = d * d + e * e + f * f;
+    spread = sqrt(((a - mean) * (a - mean) + (b - mean) * (b - mean) + (cc - mean) * (cc - mean) + 2.0 * off) / 6.0);
+    safe = spread > 0.0 ? spread : 1.0;
+    b00 = (a - mean) / safe, b11 = (b - mean) / safe, b22 = (cc - mean) / safe;
+    b01 = d / safe, b12 = e / safe, b02 = f / safe;
+    det = b00 * (b11 * b22 - b12 * b12) - b01 * (b01 * b22 - b12 * b02) + b02 * (b01 * b12 - b11 * b02);
+    det /= 2.0;
+    if (det < -1.0) det = -1.0;
+    if (det > 1.0) det = 1.0;
+    angle = acos(det) / 3.0;
+    smallest = mean + 2.0 * spread * cos(angle + 2.0 * 3.14159265358979323846 / 3.0);
+    for (t = 0; t < 9; t++) r[t / 3][t % 3] = cov_out[t] - (t / 3 == t % 3 ? smallest : 0.0);
+    /* rows 0x1, 0x2, 1x2 */
+    {
+        const int pa[3] = {0, 0, 1}, pb[3] = {1, 2, 2};
+        for (t = 0; t < 3; t++) {
+            const double *u = r[pa[t]], *v = r[pb[t]];
+            cr[t][0] = u[1] * v[2] - u[2] * v[1];
+            cr[t][1] = u[2] * v[0] - u[0] * v[2];
+            cr[t][2] = u[0] * v[1] - u[1] * v[0];
+            sq[t] = cr[t][0] * cr[t][0] + cr[t][1] * cr[t][1] + cr[t][2] * cr[t][2];
+        }
+    }
+    best = 0;
+    for (t = 1; t < 3; t++)
+        if (sq[t] > sq[best]) best = t; /* first of equal maxima, as argmax */
+    best_sq = sq[best];
+    scale = 0.0;
+    for (t = 0; t < 9; t++) scale = fabs(cov_out[t]) > scale ? fabs(cov_out[t]) : scale;
+    if (scale < 2.2250738585072014e-308) scale = 2.2250738585072014e-308;
+    *unstable = best_sq <= (1e-4 * scale * scale) * (1e-4 * scale * scale);
+    nrm = sqrt(*unstable ? 1.0 : best_sq);
+    self = view; /* viewpoint minus centre, for the orientation */
+    out[0] = cr[best][0] / nrm;
+    out[1] = cr[best][1] / nrm;
+    out[2] = cr[best][2] / nrm;
+    to0 = self[0], to1 = self[1], to2 = self[2];
+    if (out[0] * to0 + out[1] * to1 + out[2] * to2 < 0.0) {
+        out[0] = -out[0];
+        out[1] = -out[1];
+        out[2] = -out[2];
+    }
+}
+
+PyDoc_STRVAR(normals_doc,
+             "normals(points, centres, nbr, viewpoint, out, unstable, cov) -> None\n\n"
+             "points [N x 3] float64, centres [M x 3] float64, nbr [M x k] int64 neighbour indices into points,\n"
+             "viewpoint [3] float64; out [M x 3] float64 receives unit normals facing the viewpoint, unstable\n"
+             "[M] int8 flags rows for numpy's eigh, cov [M x 9] float64 receives the covariances.");
+
+static PyObject *py_normals(PyObject *self, PyObject *args)
+{
+    PyObject *o_p, *o_c, *o_n, *o_v, *o_out, *o_u, *o_cov;
+    Py_buffer b_p, b_c, b_n, b_v, b_out, b_u, b_cov;
+    Py_ssize_t n, m, k, i;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "OOOOOOO", &o_p, &o_c, &o_n, &o_v, &o_out, &o_u, &o_cov)) return NULL;
+    if (PyObject_GetBuffer(o_p, &b_p, PyBUF_C_CONTIGUOUS) != 0) return NULL;
+    n = b_p.len / 24;
+    PyBuffer_Release(&b_p);
+    if (PyObject_GetBuffer(o_c, &b_c, PyBUF_C_CONTIGUOUS) != 0) return NULL;
+    m = b_c.len / 24;
+    PyBuffer_Release(&b_c);
+    if (PyObject_GetBuffer(o_n, &b_n, PyBUF_C_CONTIGUOUS) != 0) return NULL;
+    k = m > 0 ? b_n.len / 8 / m : 0;
+    PyBuffer_Release(&b_n);
+    if (m <= 0 || k <= 0) {
+        PyErr_SetString(PyExc_ValueError, "normals needs at least one centre and one neighbour");
+        return NULL;
+    }
+    if (!get_buffer(o_p, &b_p, 'd', 3 * n, 0, "points")) return NULL;
+    if (!get_buffer(o_c, &b_c, 'd', 3 * m, 0, "centres")) goto fail_p;
+    if (!get_buffer(o_n, &b_n, 'i', m * k, 0, "nbr")) goto fail_c;
+    if (!get_buffer(o_v, &b_v, 'd', 3, 0, "viewpoint")) goto fail_n;
+    if (!get_buffer(o_out, &b_out, 'd', 3 * m, 1, "out")) goto fail_v;
+    if (!get_buffer(o_cov, &b_cov, 'd', 9 * m, 1, "cov")) goto fail_out;
+    if (PyObject_GetBuffer(o_u, &b_u, PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE) != 0) goto fail_cov;
+    if (b_u.len != m || b_u.itemsize != 1) {
+        PyErr_SetString(PyExc_ValueError, "unstable must be [M] int8");
+        PyBuffer_Release(&b_u);
+        goto fail_cov;
+    }
+    {
+        const double *pts = (const double *)b_p.buf, *cen = (const double *)b_c.buf;
+        const double *vp = (const double *)b_v.buf;
+        const int64_t *nbr = (const int64_t *)b_n.buf;
+        int bad = 0;
+        for (i = 0; i < m * k && !bad; i++) bad = nbr[i] < 0 || nbr[i] >= n;
+        if (bad) {
+            PyErr_SetString(PyExc_IndexError, "nbr holds an index outside points");
+            PyBuffer_Release(&b_u);
+            goto fail_cov;
+        }
+        Py_BEGIN_ALLOW_THREADS for (i = 0; i < m; i++)
+        {
+            double to[3];
+            to[0] = vp[0] - cen[3 * i];
+            to[1] = vp[1] - cen[3 * i + 1];
+            to[2] = vp[2] - cen[3 * i + 2];
+            normal_one(pts, nbr + i * k, k, to, (double *)b_out.buf + 3 * i, (int8_t *)b_u.buf + i,
+                       (double *)b_cov.buf + 9 * i);
+        }
+        Py_END_ALLOW_THREADS
+    }
+    PyBuffer_Release(&b_u);
+    PyBuffer_Release(&b_cov);
+    PyBuffer_Release(&b_out);
+    PyBuffer_Release(&b_v);
+    PyBuffer_Release(&b_n);
+    PyBuffer_Release(&b_c);
+    PyBuffer_Release(&b_p);
+    Py_RETURN_NONE;
+fail_cov:
+    PyBuffer_Release(&b_cov);
+fail_out:
+    PyBuffer_Release(&b_out);
+fail_v:
+    PyBuffer_Release(&b_v);
+fail_n:
+    PyBuffer_Release(&b_n);
+fail_c:
+    PyBuffer_Release(&b_c);
+fail_p:
+    PyBuffer_Release(&b_p);
+    return NULL;
+}
+
 static PyMethodDef methods[] = {
     {"fps", py_fps, METH_VARARGS, fps_doc},
     {"knn", py_knn, METH_VARARGS, knn_doc},
+    {"normals", py_normals, METH_VARARGS, normals_doc},
     {NULL, NULL, 0, NULL},
 };
 
 static struct PyModuleDef module = {
-    PyModuleDef_HEAD_INIT, "_fastgeom", "Compiled FPS and kNN kernels of model.geometry (see fastgeom.py).",
+    PyModuleDef_HEAD_INIT, "_fastgeom", "Compiled FPS, kNN and PCA-normal kernels of model.geometry (see fastgeom.py).",
     -1, methods, NULL, NULL, NULL, NULL,
 };
 

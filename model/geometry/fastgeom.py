@@ -1,4 +1,4 @@
-"""The compiled FPS and kNN kernels (model/geometry/_fastgeom.c) and the switch back to numpy.
+"""The compiled FPS, kNN and PCA-normal kernels (model/geometry/_fastgeom.c) and the switch back to numpy.
 
 sampling.py, knn.py and normals.py call these when the extension was built and fall back to their own
 numpy code when it was not (a machine without a C compiler installs placerec all the same; the
@@ -85,6 +85,31 @@ def knn(
         dist,
     )
     return out, dist
+
+
+def normals(
+    points: np.ndarray, centres: np.ndarray, nbr: np.ndarray, viewpoint: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """PCA normals of centres [M x 3] from their neighbours nbr [M x k] in points [N x 3], facing
+    viewpoint [3]: (normals [M x 3] float64, unstable [M] bool, cov [M x 3 x 3] float64).
+
+    The closed form of normals.smallest_eigenvectors; rows flagged unstable still need numpy's eigh
+    on their cov. Requires enabled().
+    """
+    m = centres.shape[0]
+    out = np.empty((m, 3), dtype=np.float64)
+    unstable = np.zeros(m, dtype=np.int8)
+    cov = np.empty((m, 3, 3), dtype=np.float64)
+    _EXTENSION.normals(
+        np.ascontiguousarray(points, dtype=np.float64),
+        np.ascontiguousarray(centres, dtype=np.float64),
+        np.ascontiguousarray(nbr, dtype=np.int64),
+        np.ascontiguousarray(viewpoint, dtype=np.float64),
+        out,
+        unstable,
+        cov,
+    )
+    return out, unstable.astype(bool), cov
 
 
 # Two squared distances closer than this (times 1 + 2|q|^2 + 2d, the magnitude the numpy expanded form

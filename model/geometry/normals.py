@@ -94,6 +94,15 @@ def estimate_normals(
     centres = points if at is None else points[np.asarray(at, dtype=np.int64)]
     k = min(k, n)
     nbr = _neighbourhoods(points, centres, k)
+    view = np.asarray(viewpoint, dtype=np.float64)
+    if fastgeom.enabled():
+        normals, unstable, cov = fastgeom.normals(points, centres, nbr, view)
+        if unstable.any():  # nearly repeated smallest eigenvalue: as smallest_eigenvectors does
+            fallback = np.linalg.eigh(cov[unstable])[1][:, :, 0]
+            facing = np.einsum("ni,ni->n", fallback, view[None, :] - centres[unstable]) < 0
+            fallback[facing] *= -1.0
+            normals[unstable] = fallback
+        return normals.astype(np.float32)
     # Axis-major patches [3 x M x k]: the six products then run over contiguous rows, which beats a
     # batched [M x k x 3] matmul (3x3 results are too small for BLAS to pay off).
     patches = np.ascontiguousarray(points.T)[:, nbr.reshape(centres.shape[0], k)]
@@ -104,7 +113,7 @@ def estimate_normals(
             cov[:, i, j] = np.einsum("nk,nk->n", patches[i], patches[j])
             cov[:, j, i] = cov[:, i, j]
     normals = smallest_eigenvectors(cov)
-    to_view = np.asarray(viewpoint, dtype=np.float64)[None, :] - centres
+    to_view = view[None, :] - centres
     flip = np.einsum("ni,ni->n", normals, to_view) < 0
     normals[flip] *= -1.0
     return normals.astype(np.float32)

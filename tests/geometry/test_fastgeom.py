@@ -134,3 +134,20 @@ def test_normals_and_pyramid_equal_numpy_on_a_lattice() -> None:
     ):
         for a, b in zip(fast, slow, strict=True):
             np.testing.assert_array_equal(np.sort(a, axis=1), np.sort(b, axis=1))
+
+
+@compiled
+def test_compiled_normals_equal_numpy_on_lines_planes_and_another_viewpoint() -> None:
+    rng = np.random.default_rng(7)
+    line = np.outer(rng.uniform(-1, 1, 200), [1.0, 2.0, 0.5]) + [0.0, 0.0, 3.0]  # any perpendicular: eigh
+    plane = np.column_stack([rng.uniform(-1, 1, (400, 2)), np.full(400, 2.0)])
+    xyz = np.concatenate([line, plane, _cloud(400, 8)])
+    for viewpoint in ((0.0, 0.0, 0.0), (0.3, -2.0, 5.0)):
+        fast = estimate_normals(xyz, k=12, viewpoint=viewpoint)
+        with fastgeom.numpy_only():
+            slow = estimate_normals(xyz, k=12, viewpoint=viewpoint)
+        np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-6)
+        facing = np.einsum("ni,ni->n", fast, np.asarray(viewpoint) - xyz)
+        assert (facing >= -1e-9).all()
+    _, unstable, _ = fastgeom.normals(xyz, xyz[:200], np.tile(np.arange(200), (200, 1))[:, :12], np.zeros(3))
+    assert unstable.all()  # collinear neighbourhoods are left to eigh
