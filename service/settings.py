@@ -82,12 +82,12 @@ class Settings(BaseSettings):
     #   placerec eval --pose --data /work/runs/ds_icl_dense --data /work/runs/ds_tum --data /work/runs/ds_synth
     #     --calibrate-on /work/runs/ds_tum --calibrate-on /work/runs/ds_synth --max-queries 75
     # (rmse did not help on that data, so its check is off).
-    pose_min_inliers: float | None = Field(5.5, description="RANSAC inliers needed (None: off).")
+    pose_min_inliers: float | None = Field(None, description="RANSAC inliers needed (None: off).")
     pose_min_fitness: float | None = Field(
-        0.63625, description="Share of query points ICP explains (None: off)."
+        0.72125, description="Share of query points ICP explains (None: off)."
     )
     pose_max_rmse: float | None = Field(
-        None, description="Largest ICP point-to-plane rmse, metres (None: off)."
+        0.01658, description="Largest ICP point-to-plane rmse, metres (None: off)."
     )
     refresh_interval_s: float = Field(
         2.0, ge=0, description="Seconds between checks for other processes' commits to open maps (0: off)."
