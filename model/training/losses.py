@@ -9,6 +9,10 @@ Reranking (scores r in (0, 1) of query-candidate pairs, labels 1 = same place):
     "bce"        per-pair binary cross-entropy, averaged over pairs (the paper's Eq. 5, the default)
     "softmax_ce" the authors' code: -sum_{positives} log softmax(r) over each sample's candidates
                  (sigmoid scores used as logits, float targets), summed over the batch.
+    "listwise"   -mean_{positives} log softmax(logit(r)) over each sample's candidates, averaged over the
+                 batch: the same list-wise ranking objective on the scores' logits. It is invariant to
+                 a common shift of a query's logits, so nothing pushes every score towards 1, which
+                 is what "softmax_ce" does on the cpu reranker (all scores saturate to 1.0 and tie).
 """
 
 from __future__ import annotations
@@ -20,7 +24,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-RerankLossKind = Literal["bce", "softmax_ce"]
+RerankLossKind = Literal["bce", "softmax_ce", "listwise"]
+RERANK_LOSSES = ("bce", "softmax_ce", "listwise")
 
 
 @dataclass(frozen=True)
@@ -75,4 +80,9 @@ def rerank_loss(scores: Tensor, labels: Tensor, kind: RerankLossKind = "bce") ->
         return F.binary_cross_entropy(scores.clamp(eps, 1.0 - eps), labels)
     if kind == "softmax_ce":
         return -(labels * torch.log_softmax(scores, dim=1)).sum()
-    raise ValueError(f"unknown rerank loss {kind!r}; use 'bce' or 'softmax_ce'")
+    if kind == "listwise":
+        # The clamp bounds logit() where float32 sigmoid rounds to 0 or 1 (|logit| > ~16).
+        logits = torch.logit(scores.clamp(1e-7, 1.0 - 1e-7))
+        per_query = -(labels * torch.log_softmax(logits, dim=1)).sum(dim=1) / labels.sum(dim=1).clamp(min=1.0)
+        return per_query.mean()
+    raise ValueError(f"unknown rerank loss {kind!r}; use one of {RERANK_LOSSES}")

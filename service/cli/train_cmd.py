@@ -79,7 +79,9 @@ def train(
         int, typer.Option(min=0, help="Mine hard negatives every N epochs (0: never).")
     ] = 2,
     mining_start: Annotated[int, typer.Option(min=0, help="First epoch that mines.")] = 1,
-    rerank_loss: Annotated[str, typer.Option(help="bce (paper) or softmax_ce (authors' code).")] = "bce",
+    rerank_loss: Annotated[
+        str, typer.Option(help="bce (paper), softmax_ce (authors' code) or listwise (softmax over logits).")
+    ] = "bce",
     augment: Annotated[bool, typer.Option(help="Rotation and colour augmentation.")] = True,
     val_every: Annotated[int, typer.Option(min=0, help="Epochs between validation recalls.")] = 1,
     init: Annotated[Path | None, typer.Option(help="Start from this checkpoint's weights.")] = None,
@@ -131,8 +133,8 @@ def train(
                 balance_datasets=rerank_balance,
             ),
         )
-        if rerank_loss not in ("bce", "softmax_ce"):
-            raise ValueError(f"--rerank-loss must be bce or softmax_ce, got {rerank_loss!r}")
+        if rerank_loss not in ("bce", "softmax_ce", "listwise"):
+            raise ValueError(f"--rerank-loss must be bce, softmax_ce or listwise, got {rerank_loss!r}")
         selections = [DatasetSelection(Path(d), ("train",), "train") for d in data or []]
         selections += [DatasetSelection(Path(d), SPLITS, "train") for d in data_all or []]
         if not selections:

@@ -61,3 +61,15 @@ def test_sqrt_shares_give_each_group_a_share_growing_as_the_root_of_its_size() -
     real, synthetic = p[groups == "real"].sum(), p[groups == "synthetic"].sum()
     assert abs(real / synthetic - (100**0.5) / (900**0.5)) < 1e-9  # 1 : 3, not 1 : 9 as by frame
     assert np.allclose(p[groups == "real"], p[groups == "real"][0])  # uniform within a group
+
+
+def test_listwise_ranks_positives_first_and_ignores_a_common_shift() -> None:
+    labels = torch.tensor([[1.0, 0.0, 0.0, 0.0]])
+    good = torch.sigmoid(torch.tensor([[2.0, -1.0, -1.5, -2.0]]))
+    bad = torch.sigmoid(torch.tensor([[-2.0, 1.0, 1.5, 2.0]]))
+    shifted = torch.sigmoid(torch.tensor([[5.0, 2.0, 1.5, 1.0]]))  # good's logits + 3
+    assert float(rerank_loss(good, labels, "listwise")) < float(rerank_loss(bad, labels, "listwise"))
+    assert (
+        abs(float(rerank_loss(good, labels, "listwise")) - float(rerank_loss(shifted, labels, "listwise")))
+        < 1e-4
+    )
