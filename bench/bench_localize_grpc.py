@@ -16,8 +16,8 @@ depth 16-bit PNG, colour JPEG) over `Localize`, with top_n = `--top-n` (20):
 
 The model is `--model-dir`, else the shipped cpu model, else the `cpu` variant exported with random
 weights into a temporary folder (same graphs and shapes, so the same cost). Prints a table and one JSON
-object (also written to `--out`). The server runs with 1 ONNX thread per inference and `--workers` (2)
-recognizer threads, each numeric library limited to one thread.
+object (also written to `--out`). The server runs with `--threads` (1) ONNX threads per inference and
+`--workers` (2) recognizer threads, each numeric library limited to one thread.
 """
 
 from __future__ import annotations
@@ -221,10 +221,12 @@ def main() -> None:
     parser.add_argument("--clients", default="1,2,4", help="concurrency levels")
     parser.add_argument("--model-dir", default=None, help="exported model folder to serve")
     parser.add_argument("--workers", type=int, default=2, help="server recognizer threads")
+    parser.add_argument("--threads", type=int, default=1, help="ONNX Runtime intra-op threads per inference")
     parser.add_argument("--ingest-frames", type=int, default=20, help="real frames ingested for frames/s")
     parser.add_argument("--per-message", type=int, default=4, help="frames per IngestFrames message")
     parser.add_argument("--out", default=None, help="also write the JSON result here")
     args = parser.parse_args()
+    server_env = {"PLACEREC_INTRA_OP_THREADS": str(args.threads)}
 
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
     os.environ.update(OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
@@ -233,14 +235,14 @@ def main() -> None:
         model, model_source = model_folder(args.model_dir, tmp, env)
         store = tmp / "store"
         # 1. The server creates the map (so its config is the model's), then lets go of it.
-        server = start_server(store, model, tmp / "server0.log", {}, workers=args.workers)
+        server = start_server(store, model, tmp / "server0.log", server_env, workers=args.workers)
         with connect(server.grpc_url) as client:
             client.stub.CreateMap(pb.CreateMapRequest(map_id=MAP), timeout=60)
         stop_server(server)
         # 2. Synthetic records straight into the store; 3. serve them.
         fill_s = fill_map(store, args.frames, args.points)
         requests = query_requests(args.top_n)
-        server = start_server(store, model, tmp / "server.log", {}, workers=args.workers)
+        server = start_server(store, model, tmp / "server.log", server_env, workers=args.workers)
         try:
             with connect(server.grpc_url) as client:
                 info = client.stub.GetMap(pb.GetMapRequest(map_id=MAP), timeout=60)
