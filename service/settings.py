@@ -67,7 +67,7 @@ class Settings(BaseSettings):
     # CSCC scores are sigmoid outputs in (0, 1): "same place" probability of the pair as trained.
     # 0.5 is the decision boundary the classifier was trained on. It decides only requests without a pose
     # (return_pose=false); with a pose the calibrated geometric criteria below decide (service.pose_step).
-    # Not calibrated: the shipped model's top scores sit at 0.37-0.41 for every query (model card).
+    # Not calibrated: the shipped model's rerank scores saturate at ~1.0 for every candidate (model card).
     localize_threshold: float = Field(
         0.5, ge=0.0, le=1.0, description="Rerank score of the best match needed for LOCALIZED."
     )

@@ -491,30 +491,33 @@ def write_pose_report(report: dict[str, Any], out_dir: Path) -> tuple[Path, list
             if rows:
                 pts = sorted((row["recall"], row["precision"]) for row in rows)
                 ax2.plot(*zip(*pts, strict=True), marker=".", label=f"{name} >= t")
-        ax2.set_xlabel("recall on the held-out maps")
-        ax2.set_ylabel("precision")
-        ax2.set_xlim(0, 1.02)
-        ax2.set_ylim(0, 1.02)
-        ax2.grid(alpha=0.3)
-        ax2.legend(fontsize=8)
-        ax2.set_title("one threshold, held-out maps", fontsize=9)
+        _precision_recall_axes(ax2, "recall on the held-out maps", "one threshold, held-out maps")
         for key in ("calibration", "held_out"):
             pts = [(row[key]["recall"], row[key]["precision"]) for row in rej["sweep"] if key in row]
             if pts:
                 xs, ys = zip(*sorted(pts), strict=True)
                 ax.plot(xs, ys, marker="o", label=key)
-        ax.set_xlabel("recall (right LOCALIZED / in-map queries)")
-        ax.set_ylabel("precision")
-        ax.set_xlim(0, 1.02)
-        ax.set_ylim(0, 1.02)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-        ax.set_title(f"calibrated at swept targets on {', '.join(rej['calibrated_on'])}", fontsize=9)
+        _precision_recall_axes(
+            ax,
+            "recall (right LOCALIZED / in-map queries)",
+            f"calibrated at swept targets on {', '.join(rej['calibrated_on'])}",
+        )
         fig.tight_layout()
         pngs.append(out_dir / "rejection.png")
         fig.savefig(pngs[1], dpi=100)
         plt.close(fig)
     return path, pngs
+
+
+def _precision_recall_axes(ax: Any, xlabel: str, title: str) -> None:
+    """Labels, unit limits, grid, legend and title of one precision-recall panel."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("precision")
+    ax.set_xlim(0, 1.02)
+    ax.set_ylim(0, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(title, fontsize=9)
 
 
 def _coverage_lookup(table: Any, roots: dict[str, Path]) -> Any:

@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 from concurrent.futures import Executor
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 
@@ -277,9 +278,10 @@ def _network_input(
     xyz_drawn = vox_xyz[idx]
     # The normals and the pyramid depend on the positions only, and both kernels release the GIL: with
     # an executor they run side by side (same results, about the shorter one's time less latency).
-    pending = None if executor is None else executor.submit(estimate_normals, vox_xyz, cfg.normal_k, at=drawn)
+    normals_at_drawn = partial(estimate_normals, vox_xyz, cfg.normal_k, at=drawn)
+    pending = None if executor is None else executor.submit(normals_at_drawn)
     pyramid = build_pyramid(xyz_drawn, cfg.pyramid)
-    at_drawn = estimate_normals(vox_xyz, k=cfg.normal_k, at=drawn) if pending is None else pending.result()
+    at_drawn = normals_at_drawn() if pending is None else pending.result()
     points = np.concatenate([xyz_drawn, at_drawn[inverse], vox_rgb[idx]], axis=1)
     points.flags.writeable = False
     return NetworkInput(

@@ -101,6 +101,7 @@ def train(
     from model.training.augment import AugmentConfig
     from model.training.config import RerankStageConfig, TrainConfig
     from model.training.frame_table import DatasetError, DatasetSelection, FrameTable
+    from model.training.losses import RERANK_LOSSES
     from model.training.mining import MiningConfig
     from model.training.sampling import SamplingConfig
     from model.training.threads import set_threads
@@ -133,8 +134,8 @@ def train(
                 balance_datasets=rerank_balance,
             ),
         )
-        if rerank_loss not in ("bce", "softmax_ce", "listwise"):
-            raise ValueError(f"--rerank-loss must be bce, softmax_ce or listwise, got {rerank_loss!r}")
+        if rerank_loss not in RERANK_LOSSES:
+            raise ValueError(f"--rerank-loss must be one of {', '.join(RERANK_LOSSES)}, got {rerank_loss!r}")
         selections = [DatasetSelection(Path(d), ("train",), "train") for d in data or []]
         selections += [DatasetSelection(Path(d), SPLITS, "train") for d in data_all or []]
         if not selections:
