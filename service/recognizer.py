@@ -2,7 +2,8 @@
 
     ingest:   decode -> preprocess (model.geometry) -> embed (ONNX) -> validate record -> one store commit
     localize: decode -> preprocess -> embed -> search (FAISS, top_n) -> rerank top_n in one CSCC batch
-              (ONNX) -> pose of the best candidate (model.geometry.registration) -> decision
+              (ONNX), ordered as the model's reranker sidecar says (model.ranking: the CSCC score, or
+              that fused with the global cosine) -> pose of the best candidate -> decision
 
 Built once at start-up with `Recognizer.open(settings)` (never at import). Maps are opened on first use
 and kept open; each has one writer at a time (the store's lock) and any number of concurrent readers.
@@ -12,7 +13,8 @@ frame is reported per frame.
 
 Decision: with a pose (return_pose, the default) a query is LOCALIZED when its pose passes the
 calibrated geometric criteria of `service.pose_step` (inliers, fitness, rmse); without one, when its
-best match's score reaches `Settings.localize_threshold` (CSCC score in (0, 1)) or, with rerank=false,
+best match's score reaches `Settings.localize_threshold` (the ranking score: CSCC in (0, 1), or the
+fused score in (-w, 1)) or, with rerank=false,
 `Settings.global_threshold` (cosine in [-1, 1]). NOT_LOCALIZED answers list the criteria that failed
 (`reasons`).
 """
@@ -37,6 +39,7 @@ from model.geometry.errors import GeometryError, TooLittleGeometryError
 from model.geometry.frame import RGBDFrame
 from model.geometry.preprocess import NetworkInput, preprocess_frame, preprocess_points
 from model.geometry.registration import RejectionConfig
+from model.ranking import final_scores
 from service.decode import DecodeLimits, decode_frame
 from service.errors import FailedPrecondition, InvalidInput, ServiceError, TooLarge, Unavailable
 from service.frames import DecodedPoints, FrameInput
@@ -509,10 +512,8 @@ class Recognizer:
             if rerank and ids:
                 with _store_errors():
                     centres = view.fetch_centres(ids)
-                scores = np.asarray(
-                    self.runtime.rerank(np.asarray(emb.centres), centres.centres.astype(np.float32)),
-                    dtype=np.float64,
-                )
+                local = self.runtime.rerank(np.asarray(emb.centres), centres.centres.astype(np.float32))
+                scores = final_scores(global_scores, local, self.runtime.ranking)
         order = np.argsort(-scores, kind="stable")[:top_k]
         top_ids = [ids[i] for i in order]
         # Poses (and stored points, for the pose stage) of the matches only: no descriptors or centres.

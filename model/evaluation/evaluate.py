@@ -5,7 +5,8 @@ beside the baselines measured on the same candidates (spec 7, 11.7; issue 5).
 
 Steps and their timings: (1) predictions (encoder + SCC per frame, predictions.npz), (2) global search
 (cosine over the database), (3) reranking the global top-R of each query with the model's reranker
-(CSCC on the stored centres), (4) the baselines on the same top-R: the geometric FPFH + RANSAC + Kabsch
+(CSCC on the stored centres; "reranked" ranks by its score r_s, "fused" by the authors' fused score of
+r_s and the global cosine, model.ranking), (4) the baselines on the same top-R: the geometric FPFH + RANSAC + Kabsch
 reranker and, when given, another reranker on the same encoder (the `attention` ablation).
 Recall@K is reported for the strict GT (coverage > T_p) and the authors' loose GT (coverage > T_n),
 with the chance level of each (a random ranking of the whole database).
@@ -27,6 +28,7 @@ from model.evaluation.geometric import GeometricConfig, GeometricReranker
 from model.evaluation.predictions import Predictions, export_predictions
 from model.evaluation.protocol import Protocol, build_protocol
 from model.evaluation.recall import chance_recall, ranking_by_similarity, recall_at_k, rerank_top
+from model.ranking import RankingConfig, final_scores
 from model.training.frame_table import FrameTable
 
 
@@ -35,7 +37,8 @@ class EvalConfig:
     """max_k: Recall@1..max_k of global retrieval; rerank_top: candidates reranked (R = 20, spec 7);
     database: "dominating" (spec 7) or "all" (every keyframe, leave one out; see protocol.py).
     max_queries: score a seeded random subset of the queries (every method on the same ones).
-    geometric: run the FPFH + RANSAC baseline (its points: pyramid level `geometric_level`)."""
+    geometric: run the FPFH + RANSAC baseline (its points: pyramid level `geometric_level`).
+    fused: the "fused" row ranks the same candidates by this fused score (model.ranking; spec 11.6)."""
 
     max_k: int = 20
     rerank_top: int = 20
@@ -45,6 +48,7 @@ class EvalConfig:
     geometric: bool = True
     geometric_level: int = 1
     geometric_cfg: GeometricConfig = field(default_factory=GeometricConfig)
+    fused: RankingConfig = field(default_factory=lambda: RankingConfig(mode="fused"))
 
 
 @torch.no_grad()
@@ -58,6 +62,12 @@ def rerank_scores(
     for i, (q, cands) in enumerate(zip(query_rows, cand_rows, strict=True)):
         out[i] = model.rerank(centres[int(q)], centres[torch.from_numpy(cands)]).numpy()
     return out
+
+
+def candidate_cosines(descriptor: np.ndarray, query_rows: np.ndarray, cand_rows: np.ndarray) -> np.ndarray:
+    """[Q x R] cosine of each query's descriptor (rows query_rows [Q]) and its candidates' (cand_rows [Q x R])."""
+    unit = descriptor / np.maximum(np.linalg.norm(descriptor, axis=1, keepdims=True), 1e-12)
+    return np.einsum("qd,qrd->qr", unit[query_rows], unit[cand_rows]).astype(np.float64)
 
 
 def geometric_scores(
@@ -127,6 +137,8 @@ def evaluate(
     scores = rerank_scores(model, preds, q_rows, db_rows[cands])
     timings["rerank_ms_per_query"] = (time.perf_counter() - t) * 1000 / len(q_rows)
     methods: dict[str, np.ndarray] = {"global": ranked, "reranked": rerank_top(cands, scores)}
+    cos = candidate_cosines(preds.descriptor, q_rows, db_rows[cands])
+    methods["fused"] = rerank_top(cands, final_scores(cos, scores, cfg.fused))
 
     if cfg.geometric:
         t = time.perf_counter()

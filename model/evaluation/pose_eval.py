@@ -44,6 +44,7 @@ from model.geometry.registration import (
     estimate_pose,
 )
 from model.geometry.registration.rigid import rigid_inverse, rotation_angle_deg
+from model.ranking import RankingConfig, final_scores
 
 #: The rejection features the service reads from its settings (service/settings.py pose_*).
 SERVICE_FEATURES: tuple[str, ...] = ("inliers", "fitness", "rmse")
@@ -65,7 +66,8 @@ class PoseEvalConfig:
     correct_m / correct_deg: an in-map answer counts as right for the rejection calibration when its pose
     is within both; thresholds: (metres, degrees) pairs whose shares are reported; target_precision: the
     operating point; sweep: target precisions of the trade-off curve; rejection_features: the criteria
-    calibrated (default: the ones the service reads from its settings)."""
+    calibrated (default: the ones the service reads from its settings); ranking: how the reranked
+    candidates are ordered (model.ranking, as the served model's sidecar says)."""
 
     rerank_top: int = 20
     consensus_top: int = 3
@@ -78,6 +80,7 @@ class PoseEvalConfig:
     sweep: tuple[float, ...] = (0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95, 0.98, 1.0)
     rejection_features: tuple[str, ...] = SERVICE_FEATURES
     pose: PoseConfig = field(default_factory=PoseConfig)
+    ranking: RankingConfig = field(default_factory=RankingConfig)
 
 
 @dataclass(frozen=True, eq=False)
@@ -230,7 +233,8 @@ def predict_poses(
         pool = db[keep]
         sims = db_desc[keep] @ emb.descriptor[emb.row(q)]
         glob = np.argsort(-sims, kind="stable")[:r]
-        scores = np.asarray(rerank(emb.row(q), np.array([emb.row(int(f)) for f in pool[glob]])))
+        local = np.asarray(rerank(emb.row(q), np.array([emb.row(int(f)) for f in pool[glob]])))
+        scores = final_scores(sims[glob], local, cfg.ranking)
         order = np.argsort(-scores, kind="stable")
         ranked = pool[glob[order]]
         out_cands[i, : len(ranked)] = ranked

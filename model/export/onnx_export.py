@@ -26,7 +26,7 @@ import os
 import shutil
 import tempfile
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -63,6 +63,7 @@ from model.export.sidecar import (
 )
 from model.fingerprint import model_fingerprint
 from model.geometry.network_feed import collate_arrays
+from model.ranking import RankingConfig
 from model.variants import get_variant
 
 log = logging.getLogger(__name__)
@@ -83,6 +84,8 @@ class ExportConfig:
     force: re-export even when the folder already holds this model's graphs.
     verify: run the graphs in ONNX Runtime on synthetic frames and compare them to torch.
     tolerance: largest accepted absolute difference of any output in that check.
+    ranking: how the service orders reranked candidates (model.ranking), written into the reranker's
+        sidecar; it changes neither graph nor the model's fingerprint, so maps stay valid across it.
     """
 
     out_dir: Path
@@ -93,6 +96,7 @@ class ExportConfig:
     force: bool = False
     verify: bool = True
     tolerance: float = 1e-4
+    ranking: RankingConfig = field(default_factory=RankingConfig)
 
     def __post_init__(self) -> None:
         if self.checkpoint is not None and self.variant is not None:
@@ -175,6 +179,7 @@ def _sidecar(
     trained: bool,
     opset: int,
     verification: dict[str, Any] | None,
+    ranking: RankingConfig | None = None,
 ) -> dict[str, Any]:
     from importlib.metadata import PackageNotFoundError, version
 
@@ -198,6 +203,7 @@ def _sidecar(
         "trained": trained,
         "producer": {"placerec": placerec_version, "torch": torch.__version__, "onnx": onnx.__version__},
         "verification": verification,
+        **({} if ranking is None else {"ranking": config_to_dict(ranking)}),
     }
 
 
@@ -270,7 +276,17 @@ def export_reranker(
     finally:
         tmp.unlink(missing_ok=True)
     sidecar = _sidecar(
-        model, "reranker", path, fingerprint, inputs, outputs, source, trained, cfg.opset, verification
+        model,
+        "reranker",
+        path,
+        fingerprint,
+        inputs,
+        outputs,
+        source,
+        trained,
+        cfg.opset,
+        verification,
+        ranking=cfg.ranking,
     )
     write_json_atomic(sidecar_path(path), sidecar)
     return path
@@ -297,7 +313,8 @@ def export_model(
     source = dict(source or {})
     for name, export in ((ENCODER_FILE, export_encoder), (RERANKER_FILE, export_reranker)):
         path = out / name
-        if not cfg.force and is_finished(path, fingerprint, trained):
+        ranking = config_to_dict(cfg.ranking) if name == RERANKER_FILE else None
+        if not cfg.force and is_finished(path, fingerprint, trained, ranking):
             log.info("%s: already exported for model %s, skipped", path, fingerprint[:12])
             continue
         log.info("exporting %s", path)
@@ -312,14 +329,15 @@ def export_model_dir(
     checkpoint: Path | None = None,
     force: bool = False,
     verify: bool = True,
+    ranking: RankingConfig | None = None,
 ) -> Path:
     """Write `model` as a model folder (encoder.onnx, reranker.onnx, sidecars) into out_dir; returns it.
 
-    trained: False marks a random initialisation in the sidecars. checkpoint: the file the weights came
-    from, named in the sidecars and copied to out_dir/checkpoint.pt (it must hold this model: a
+    trained: False marks a random initialisation in the sidecars. ranking: see ExportConfig.
+    checkpoint: the file the weights came from, named in the sidecars and copied to out_dir/checkpoint.pt (it must hold this model: a
     checkpoint whose fingerprint differs is refused).
     """
-    cfg = ExportConfig(out_dir=Path(out_dir), force=force, verify=verify)
+    cfg = ExportConfig(out_dir=Path(out_dir), force=force, verify=verify, ranking=ranking or RankingConfig())
     source: dict[str, Any] = {"checkpoint": None if checkpoint is None else str(checkpoint), "variant": None}
     if checkpoint is not None:
         stored = read_checkpoint(checkpoint).fingerprint

@@ -11,7 +11,8 @@
       "source": {"checkpoint": null | "<path>", "variant": null | "<name>", "seed": 0},
       "trained": true | false (false: a random initialisation, for tests and benchmarks),
       "producer": {"placerec": "0.1.0", "torch": "...", "onnx": "..."},
-      "verification": null | {"frames" | "candidates": n, "max_abs_diff": 1e-6, "tolerance": 1e-4}
+      "verification": null | {"frames" | "candidates": n, "max_abs_diff": 1e-6, "tolerance": 1e-4},
+      "ranking": {"mode": "local" | "fused", "global_weight": 0.5}   (reranker only; model.ranking)
     }
 
 The serving runtime reads this format without importing model.export (service.runtime.model_files
@@ -80,11 +81,15 @@ def read_sidecar(graph_path: Path) -> dict[str, Any] | None:
     return data
 
 
-def is_finished(graph_path: Path, fingerprint: str, trained: bool) -> bool:
-    """True when graph_path and its sidecar exist, the sidecar names `fingerprint` and `trained`, and the
-    bytes match."""
+def is_finished(
+    graph_path: Path, fingerprint: str, trained: bool, ranking: dict[str, Any] | None = None
+) -> bool:
+    """True when graph_path and its sidecar exist, the sidecar names `fingerprint` and `trained` (and,
+    when given, this `ranking`), and the bytes match."""
     data = read_sidecar(graph_path)
     if data is None or data.get("fingerprint") != fingerprint or data.get("trained") is not trained:
+        return False
+    if ranking is not None and data.get("ranking") != ranking:
         return False
     if not graph_path.is_file():
         return False

@@ -10,6 +10,7 @@ import torch
 from model.cscpr import CSCPRModel
 from model.evaluation.protocol import Protocol, build_protocol
 from model.evaluation.recall import ranking_by_similarity, recall_at_k, rerank_top
+from model.ranking import RankingConfig, final_scores
 from model.training.embedding import embed_frames
 from model.training.frame_table import FrameTable
 
@@ -30,9 +31,14 @@ class ValidationSet:
         return ValidationSet(table, proto)
 
 
+def _unit(x: np.ndarray) -> np.ndarray:
+    return x / np.maximum(np.linalg.norm(x, axis=-1, keepdims=True), 1e-12)
+
+
 @torch.no_grad()
 def validate(model: CSCPRModel, val: ValidationSet, top: int = 20, rerank: bool = True) -> dict[str, float]:
-    """{"global_r1", "global_r5", "rerank_r1" (when rerank), "queries"} on the strict GT."""
+    """{"global_r1", "global_r5", "rerank_r1" and "fused_r1" (when rerank), "queries"} on the strict GT;
+    fused_r1 ranks the reranked candidates by the authors' fused score (model.ranking, weight 0.5)."""
     proto = val.protocol
     scored = proto.scored("strict")
     if len(scored) == 0 or len(proto.database) == 0:
@@ -59,4 +65,7 @@ def validate(model: CSCPRModel, val: ValidationSet, top: int = 20, rerank: bool 
         )
         model.train(was)
         result["rerank_r1"] = float(recall_at_k(rerank_top(ranked, scores), gt, 1)[0])
+        cos = np.take_along_axis(_unit(db_desc)[None] @ _unit(q_desc)[:, :, None], ranked[:, :, None], 1)
+        fused = final_scores(cos[:, :, 0], scores, RankingConfig(mode="fused"))
+        result["fused_r1"] = float(recall_at_k(rerank_top(ranked, fused), gt, 1)[0])
     return result

@@ -9,9 +9,12 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
+
+if TYPE_CHECKING:
+    from model.ranking import RankingConfig
 
 #: The shipped checkpoint (written by `placerec export --checkpoint CKPT --out model/weights/cpu`).
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[2] / "model" / "weights" / "cpu" / "checkpoint.pt"
@@ -76,6 +79,16 @@ def evaluate(
             "first); the other maps are held out."
         ),
     ] = None,
+    ranking: Annotated[
+        str,
+        typer.Option(
+            help="With --pose: how candidates are ordered before the pose step, 'local' (reranker score) or "
+            "'fused' (as `placerec export --ranking`). Recall reports always show both."
+        ),
+    ] = "local",
+    global_weight: Annotated[
+        float, typer.Option(help="Weight of the global cosine in the fused score, in [0.1, 0.9].")
+    ] = 0.5,
 ) -> None:
     """Evaluate: export predictions, then Recall@K (strict and loose GT), chance, timings, plot."""
     from model.checkpoint import CheckpointError, read_checkpoint
@@ -83,12 +96,18 @@ def evaluate(
     from model.evaluation.evaluate import EvalConfig
     from model.evaluation.evaluate import evaluate as run_eval
     from model.evaluation.report import write_report
+    from model.ranking import RankingConfig
     from model.training.frame_table import DatasetError, DatasetSelection, FrameTable
     from model.training.threads import host_info, set_threads
 
     set_threads(threads)
+    try:
+        order = RankingConfig(mode=ranking, global_weight=global_weight)  # type: ignore[arg-type]
+        fused = RankingConfig(mode="fused", global_weight=global_weight)
+    except ValueError as err:
+        raise typer.BadParameter(str(err)) from err
     if pose:
-        _evaluate_poses(data, checkpoint, split, out, rerank_top, max_queries, cache_dir, calibrate_on)
+        _evaluate_poses(data, checkpoint, split, out, rerank_top, max_queries, cache_dir, calibrate_on, order)
         return
     try:
         started = time.perf_counter()
@@ -113,6 +132,7 @@ def evaluate(
             database=database,
             max_queries=max_queries,
             geometric=geometric,
+            fused=fused,
         )
         report = run_eval(cfg, model, table, query_scenes, database_scenes, out, ckpt.fingerprint, others)
         thresholds = {}
@@ -162,6 +182,7 @@ def _evaluate_poses(
     max_queries: int | None,
     cache_dir: Path | None,
     calibrate_on: list[Path] | None,
+    ranking: RankingConfig,
 ) -> None:
     """placerec eval --pose (model/evaluation/pose_eval.py)."""
     from model.checkpoint import CheckpointError, read_checkpoint
@@ -178,7 +199,9 @@ def _evaluate_poses(
             [DatasetSelection(r, (split,), "query") for r in roots], ckpt.config.preprocess.pyramid, cache_dir
         )
         maps = {r.name: [k for k, s in enumerate(table.scenes) if s.dataset == r.name] for r in roots}
-        cfg = PoseEvalConfig(rerank_top=rerank_top, max_queries=max_queries if max_queries else 60)
+        cfg = PoseEvalConfig(
+            rerank_top=rerank_top, max_queries=max_queries if max_queries else 60, ranking=ranking
+        )
         calib = [Path(c).resolve().name for c in calibrate_on] if calibrate_on else [roots[0].name]
         report = evaluate_poses(cfg, model, table, maps, {r.name: r for r in roots}, out, calib)
         report["config"] = {

@@ -1,6 +1,6 @@
 """``placerec export``: write a model folder (encoder.onnx, reranker.onnx, JSON sidecars) for serving.
 
-    placerec export --checkpoint runs/cpu/best.pt --out models/cpu
+    placerec export --checkpoint runs/cpu/best.pt --out models/cpu [--ranking fused]
     placerec export --variant test --random-init --seed 0 --out models/test    # untrained: tests, benches
 
 torch and onnx are imported inside the command only, so the serving CLI never loads them.
@@ -32,6 +32,16 @@ def export(
     verify: Annotated[
         bool, typer.Option(help="Compare ONNX Runtime with torch on synthetic frames while exporting.")
     ] = True,
+    ranking: Annotated[
+        str,
+        typer.Option(
+            help="How the service orders reranked candidates: 'local' (the reranker score, spec 11.6) or "
+            "'fused' (GLOBAL_WEIGHT * cosine + (1 - GLOBAL_WEIGHT) * reranker score, the authors' formula)."
+        ),
+    ] = "local",
+    global_weight: Annotated[
+        float, typer.Option(help="Weight of the global cosine in the fused score, in [0.1, 0.9].")
+    ] = 0.5,
 ) -> None:
     """Export a trained checkpoint, or an untrained variant, to a model folder; print a JSON summary."""
     if (checkpoint is None) == (variant is None):
@@ -43,12 +53,23 @@ def export(
 
     from model.checkpoint import CheckpointError
     from model.export import ExportConfig, main
+    from model.ranking import RankingConfig
     from model.variants import VARIANTS
 
     if variant is not None and variant not in VARIANTS:
         raise typer.BadParameter(f"unknown variant {variant!r}; known: {', '.join(sorted(VARIANTS))}")
+    try:
+        order = RankingConfig(mode=ranking, global_weight=global_weight)  # type: ignore[arg-type]
+    except ValueError as err:
+        raise typer.BadParameter(str(err)) from err
     cfg = ExportConfig(
-        out_dir=out, checkpoint=checkpoint, variant=variant, seed=seed, force=force, verify=verify
+        out_dir=out,
+        checkpoint=checkpoint,
+        variant=variant,
+        seed=seed,
+        force=force,
+        verify=verify,
+        ranking=order,
     )
     try:
         folder = main(cfg)
@@ -61,6 +82,7 @@ def export(
         "model_name": sidecar["model_name"],
         "fingerprint": sidecar["fingerprint"],
         "trained": sidecar["trained"],
+        "ranking": json.loads((folder / "reranker.onnx.json").read_text(encoding="utf-8")).get("ranking"),
         "files": sorted(p.name for p in folder.iterdir() if not p.name.startswith(".")),
     }
     typer.echo(json.dumps(summary, indent=2))

@@ -14,6 +14,7 @@ from model.geometry.errors import GeometryError, TooLittleGeometryError
 from model.geometry.frame import RGBDFrame
 from model.geometry.network_feed import collate_arrays
 from model.geometry.preprocess import NetworkInput, PreprocessConfig, preprocess_frame
+from model.ranking import RankingConfig
 from service.runtime.config import RuntimeConfig
 from service.runtime.embedding import Embedding
 from service.runtime.errors import (
@@ -76,6 +77,7 @@ class ModelRuntime:
                 f"{rr_path}: query_centres {query.shape} do not match the encoder's centres {centres.shape[1:]}"
             )
         self._preprocess = self._read_preprocess_config()
+        self._ranking = self._read_ranking()
 
     @classmethod
     def from_dir(cls, path: Path, cfg: RuntimeConfig = DEFAULT_CONFIG) -> ModelRuntime:
@@ -88,6 +90,18 @@ class ModelRuntime:
             return config_from_dict(PreprocessConfig, config.get("preprocess", {}), "config.preprocess")
         except (ConfigFormatError, GeometryError) as err:
             raise ModelFormatError(f"{self._files.encoder.path}: sidecar preprocess config: {err}") from err
+
+    def _read_ranking(self) -> RankingConfig:
+        # A sidecar written before the ranking entry existed ranks by the reranker score (the old behaviour).
+        try:
+            return config_from_dict(RankingConfig, self._files.reranker.sidecar.get("ranking", {}), "ranking")
+        except (ConfigFormatError, ValueError) as err:
+            raise ModelFormatError(f"{self._files.reranker.path}: sidecar ranking: {err}") from err
+
+    @property
+    def ranking(self) -> RankingConfig:
+        """How reranked candidates are ordered: the reranker score alone, or fused with the global cosine."""
+        return self._ranking
 
     @property
     def fingerprint(self) -> str:

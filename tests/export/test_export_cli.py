@@ -83,3 +83,29 @@ def test_bad_arguments(tmp_path: Path, args: list[str], message: str) -> None:
     assert done.returncode != 0
     assert message in done.stderr + done.stdout
     assert not (tmp_path / "m" / "encoder.onnx").exists()
+
+
+@pytest.mark.slow
+def test_export_ranking_goes_into_the_reranker_sidecar_only(tmp_path: Path) -> None:
+    out = tmp_path / "model"
+    base = ("export", "--variant", "test", "--random-init", "--out", str(out))
+    first = placerec(*base)
+    assert first.returncode == 0, first.stderr
+    assert json.loads(first.stdout)["ranking"] == {"mode": "local", "global_weight": 0.5}
+    assert ModelRuntime.from_dir(out).ranking.mode == "local"
+    encoder_mtime = (out / "encoder.onnx").stat().st_mtime_ns
+    fused = placerec(*base, "--ranking", "fused", "--global-weight", "0.4")
+    assert fused.returncode == 0, fused.stderr
+    summary = json.loads(fused.stdout)
+    # Same model (fingerprint), same encoder graph; only the reranker's sidecar says how to rank.
+    assert summary["fingerprint"] == json.loads(first.stdout)["fingerprint"]
+    assert (out / "encoder.onnx").stat().st_mtime_ns == encoder_mtime
+    assert json.loads((out / "reranker.onnx.json").read_text())["ranking"] == {
+        "mode": "fused",
+        "global_weight": 0.4,
+    }
+    runtime = ModelRuntime.from_dir(out)
+    assert (runtime.ranking.mode, runtime.ranking.global_weight) == ("fused", 0.4)
+    bad = placerec(*base, "--ranking", "fused", "--global-weight", "1.0")
+    assert bad.returncode == 2 and "global_weight" in bad.stderr
+    assert ModelRuntime.from_dir(out).ranking.global_weight == 0.4  # a refused export changes nothing

@@ -103,3 +103,24 @@ def test_unavailable_provider(model_dir: Path) -> None:
 
 def test_load_errors_are_value_errors() -> None:
     assert issubclass(ModelLoadError, ValueError)
+
+
+@pytest.mark.parametrize(
+    ("ranking", "match"),
+    [({"mode": "global"}, "ranking mode"), ({"mode": "fused", "global_weight": 2}, "global_weight")],
+)
+def test_bad_ranking_in_the_reranker_sidecar(model_copy: Path, ranking: dict, match: str) -> None:
+    path = model_copy / "reranker.onnx.json"
+    data = json.loads(path.read_text())
+    data["ranking"] = ranking
+    path.write_text(json.dumps(data))
+    with pytest.raises(ModelFormatError, match=f"sidecar ranking: .*{match}"):
+        ModelRuntime.from_dir(model_copy)
+
+
+def test_a_sidecar_without_ranking_ranks_by_the_reranker(model_copy: Path) -> None:
+    path = model_copy / "reranker.onnx.json"
+    data = json.loads(path.read_text())
+    data.pop("ranking", None)
+    path.write_text(json.dumps(data))
+    assert ModelRuntime.from_dir(model_copy).ranking.mode == "local"

@@ -101,3 +101,52 @@ def test_concurrent_ingest_and_localize_in_one_process(recognizer: Recognizer) -
         t.join(timeout=300)
     assert not errors, errors
     assert recognizer.describe_map("m").frame_count == 3 + 6
+
+
+def test_a_fused_model_folder_ranks_by_the_fused_score(
+    model_dir: Path, tmp_path: Path, tmp_path_factory: pytest.TempPathFactory
+) -> None:
+    import shutil
+    import subprocess
+
+    from server_process import placerec_cli, quiet_env
+
+    fused_dir = Path(shutil.copytree(model_dir, tmp_path / "fused"))
+    done = subprocess.run(
+        [
+            *placerec_cli(),
+            "export",
+            "--variant",
+            "test",
+            "--random-init",
+            "--seed",
+            "0",
+            "--out",
+            str(fused_dir),
+        ]
+        + ["--ranking", "fused", "--global-weight", "0.3"],
+        capture_output=True,
+        text=True,
+        env=quiet_env(),
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr
+    answers = {}
+    for name, folder in (("local", model_dir), ("fused", fused_dir)):
+        rec = Recognizer.open(Settings(store=tmp_path_factory.mktemp(f"rank-{name}"), model_dir=folder))
+        try:
+            assert rec.runtime.ranking.mode == name
+            rec.create_map("m")
+            rec.ingest("m", [_frame(i, f"f{i}") for i in range(4)])
+            result = rec.localize("m", _frame(1), top_n=4, top_k=4, return_pose=False)
+            answers[name] = {m.frame_id: (m.score, m.global_score) for m in result.matches}
+            assert [m.score for m in result.matches] == sorted(
+                (m.score for m in result.matches), reverse=True
+            )
+        finally:
+            rec.close()
+    assert answers["local"].keys() == answers["fused"].keys()
+    for fid, (local, glob) in answers["local"].items():
+        fused, glob_f = answers["fused"][fid]
+        assert glob_f == pytest.approx(glob, abs=1e-6)
+        assert fused == pytest.approx(0.3 * glob + 0.7 * local, abs=1e-5)

@@ -1,0 +1,50 @@
+"""RankingConfig: which score orders the reranked candidates (spec 11.6), shared by eval and serving.
+
+    cfg = RankingConfig(mode="fused")                        # part of a ModelConfig (and its sidecars)
+    scores = final_scores(global_cos, local, cfg)            # [N] or [Q x N], higher is better
+
+"local" (default) ranks by the reranker's score r_s alone, as the authors' evaluation does. "fused" ranks
+by the authors' RerankModel formula, w * global + (1 - w) * r_s, with w = global_weight: their code
+computes that score (ratio initialised to 0.5 and clamped to [0.1, 0.9]) but never trains or evaluates
+it. The global score is the cosine of the L2-normalised descriptors, in [-1, 1]; r_s is in (0, 1).
+
+numpy only: the service imports this module without torch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+RankingMode = Literal["local", "fused"]
+MODES: tuple[str, ...] = ("local", "fused")
+
+
+@dataclass(frozen=True)
+class RankingConfig:
+    """mode: "local" (r_s) or "fused" (global_weight * cosine + (1 - global_weight) * r_s).
+    global_weight: w of the fused score; the authors' clamp range [0.1, 0.9] is enforced, since a
+        weight outside it makes one of the two scores irrelevant (use another mode for that)."""
+
+    mode: RankingMode = "local"
+    global_weight: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"ranking mode must be one of {MODES}, got {self.mode!r}")
+        if not 0.1 <= self.global_weight <= 0.9:
+            raise ValueError(f"global_weight must be in [0.1, 0.9], got {self.global_weight}")
+
+
+def final_scores(global_cos: np.ndarray, local: np.ndarray, cfg: RankingConfig) -> np.ndarray:
+    """The ranking scores (float64, the shape of both inputs) of candidates with global cosines
+    global_cos and reranker scores local."""
+    global_cos = np.asarray(global_cos, dtype=np.float64)
+    local = np.asarray(local, dtype=np.float64)
+    if global_cos.shape != local.shape:
+        raise ValueError(f"global scores {global_cos.shape} and local scores {local.shape} differ in shape")
+    if cfg.mode == "local":
+        return local.copy()
+    return cfg.global_weight * global_cos + (1.0 - cfg.global_weight) * local
