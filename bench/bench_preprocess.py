@@ -10,6 +10,10 @@ time (on a loaded machine the wall clock includes time spent waiting for a core;
 --code CHECKOUT times the model.geometry of another checkout (e.g. a `git worktree` of an older
 commit) with this same script, so that before/after figures come from identical stages and frame.
 
+The last rows time preprocess_frame as the service runs it, with a one-thread helper pool (the normals
+and the pyramid's self_edges tables on the helper, the rest on the calling thread); its CPU time is the
+calling thread's only.
+
 When the compiled kernels (model/geometry/_fastgeom.c) are built, every stage is timed twice in the
 same run, with them and with the numpy path (fastgeom.numpy_only()), and the two outputs are compared.
 """
@@ -33,6 +37,7 @@ import statistics  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
+from concurrent.futures import ThreadPoolExecutor  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -215,6 +220,12 @@ def main(argv: list[str] | None = None) -> None:
                 np_median, np_fastest, np_cpu = timings_ms(fn, repeats)
             line += f"   | numpy {np_median:7.2f} ({np_fastest:6.2f})  cpu {np_cpu:7.2f}"
         print(line)
+    # The service's form: a one-thread helper pool takes the normals and the pyramid's self_edges tables.
+    with ThreadPoolExecutor(1) as helper:
+        median, fastest, cpu = timings_ms(lambda: preprocess_frame(frame, cfg, executor=helper), repeats)
+        print(f"  {'total, with a 1-thread helper pool':34s} {median:7.2f} ({fastest:6.2f})  cpu {cpu:7.2f}")
+        helped = preprocess_frame(frame, cfg, executor=helper)
+    print(f"with and without the helper pool identical: {_same_input(helped, preprocess_frame(frame, cfg))}")
     if compiled:
         with fastgeom.numpy_only():
             reference = preprocess_frame(frame, cfg)
