@@ -430,14 +430,25 @@ def pose_report(
         "uncalibrated_defaults": {"config": _config_dict(RejectionConfig())},
     }
     rejection["uncalibrated_defaults"]["calibration"] = operating_point(RejectionConfig(), c_in, c_ok, c_out)
+    # Requests without a pose are decided by the ranking score alone (the service's localize_threshold).
+    score = calibrate_rejection(
+        c_in, c_out, in_map_correct=c_ok, target_precision=cfg.target_precision, features=("rerank_score",)
+    )
+    rejection["score_only"] = {
+        "config": _config_dict(score.config),
+        "feasible": score.feasible,
+        "calibration": operating_point(score.config, c_in, c_ok, c_out),
+    }
     sweep = []
     if held:
         h_in, h_ok, h_out = sets(held)
         rejection["held_out_point"] = operating_point(cal.config, h_in, h_ok, h_out)
         rejection["uncalibrated_defaults"]["held_out"] = operating_point(RejectionConfig(), h_in, h_ok, h_out)
         rejection["held_out_per_map"] = {m.name: operating_point(cal.config, *sets([m])) for m in held}
+        rejection["score_only"]["held_out"] = operating_point(score.config, h_in, h_ok, h_out)
         rejection["held_out_curves"] = {
-            name: threshold_curve(h_in, h_ok, h_out, name) for name in ("fitness", "confidence", "inliers")
+            name: threshold_curve(h_in, h_ok, h_out, name)
+            for name in ("fitness", "confidence", "inliers", "rerank_score")
         }
     for target in cfg.sweep:
         point = calibrate_rejection(

@@ -23,6 +23,7 @@ from model.evaluation.pose_eval import (
 )
 from model.geometry.registration.rigid import se3_exp
 from model.geometry.registration.synthetic import make_pair
+from model.ranking import RankingConfig
 
 
 def _rotation(axis: np.ndarray, deg: float) -> np.ndarray:
@@ -129,6 +130,10 @@ def test_predictions_rerank_then_recover_the_known_map_pose() -> None:
     assert preds.features["global_score"][0] == pytest.approx(0.6)
     assert preds.features["inliers"][0] >= 50 and preds.features["fitness"][0] > 0.8
     assert set(preds.features) == set(FEATURE_NAMES)
+    # Ranked as a fused model folder ranks: the score is 0.5 * cosine + 0.5 * reranker score.
+    fused = PoseEvalConfig(consensus_top=2, ranking=RankingConfig(mode="fused"))
+    preds = predict_poses(table, emb, rerank, np.array([0]), np.array([0, 1, 2]), coverage, fused)
+    assert preds.features["rerank_score"][0] == pytest.approx(0.75)
 
 
 def _hand_made(n: int, correct: bool, inliers: float, seed: int, in_map: bool) -> PosePredictions:
@@ -180,6 +185,11 @@ def test_report_calibrates_on_one_map_and_measures_the_other(tmp_path: Path) -> 
     held = rej["held_out_point"]
     assert held["precision"] == 1.0 and held["recall"] == 1.0 and held["out_of_map_rejected"] == 1.0
     assert [row["target"] for row in rej["sweep"]] == list(cfg.sweep)
+    # The score-only point (requests without a pose) thresholds the ranking score and nothing else.
+    score_cfg = rej["score_only"]["config"]
+    assert all(v is None for k, v in score_cfg.items() if k != "min_rerank_score")
+    assert set(rej["score_only"]) == {"config", "feasible", "calibration", "held_out"}
+    assert "rerank_score" in rej["held_out_curves"]
     json_path, pngs = write_pose_report(report, tmp_path)
     loaded = json.loads(json_path.read_text())
     assert loaded["rejection"]["held_out_point"]["recall"] == 1.0
