@@ -64,12 +64,13 @@ class Settings(BaseSettings):
     top_n: int = Field(20, ge=1, le=1000, description="Default retrieval candidates reranked per query.")
     top_k: int = Field(5, ge=1, le=1000, description="Default matches returned per query.")
     max_top_n: int = Field(200, ge=1, description="Largest top_n a client may ask for.")
-    # CSCC scores are sigmoid outputs in (0, 1): "same place" probability of the pair as trained.
-    # 0.5 is the decision boundary the classifier was trained on. It decides only requests without a pose
-    # (return_pose=false); with a pose the calibrated geometric criteria below decide (service.pose_step).
-    # Not calibrated: the shipped model's rerank scores saturate at ~1.0 for every candidate (model card).
+    # The ranking score of the best match (the shipped model: 0.5 * global cosine + 0.5 * CSCC score, as
+    # its reranker sidecar says; model.ranking). It decides only requests without a pose
+    # (return_pose=false). Calibrated like the pose criteria below (precision >= 0.95, the "score only"
+    # point of the same `placerec eval --pose` run): the score separates right from wrong answers so
+    # weakly that this keeps about 1 % of in-map queries LOCALIZED (model card, "Relocalization").
     localize_threshold: float = Field(
-        0.5, ge=0.0, le=1.0, description="Rerank score of the best match needed for LOCALIZED."
+        0.99931, ge=-1.0, le=1.0, description="Ranking score of the best match needed for LOCALIZED."
     )
     # Global scores are cosine similarities of L2-normalised descriptors, in [-1, 1]; used only when
     # a client asks for rerank=false.
@@ -79,15 +80,16 @@ class Settings(BaseSettings):
     pose_candidates: int = Field(1, ge=1, le=20, description="Best matches the pose is estimated against.")
     # Geometric criteria of a LOCALIZED answer with a pose: the operating point calibrated at precision
     # >= 0.95 for the shipped cpu model (model card, "Relocalization (pose)"), from
-    #   placerec eval --pose --data /work/runs/ds_icl_dense --data /work/runs/ds_tum --data /work/runs/ds_synth
-    #     --calibrate-on /work/runs/ds_tum --calibrate-on /work/runs/ds_synth --max-queries 75
+    #   placerec eval --pose --data /work/runs/ds_cab --data /work/runs/ds_icl_dense --data /work/runs/ds_tum
+    #     --data /work/runs/ds_synth --calibrate-on /work/runs/ds_tum --calibrate-on /work/runs/ds_synth
+    #     --max-queries 75 --ranking fused
     # (rmse did not help on that data, so its check is off).
-    pose_min_inliers: float | None = Field(None, description="RANSAC inliers needed (None: off).")
+    pose_min_inliers: float | None = Field(6.5, description="RANSAC inliers needed (None: off).")
     pose_min_fitness: float | None = Field(
-        0.72125, description="Share of query points ICP explains (None: off)."
+        0.54375, description="Share of query points ICP explains (None: off)."
     )
     pose_max_rmse: float | None = Field(
-        0.01658, description="Largest ICP point-to-plane rmse, metres (None: off)."
+        None, description="Largest ICP point-to-plane rmse, metres (None: off)."
     )
     refresh_interval_s: float = Field(
         2.0, ge=0, description="Seconds between checks for other processes' commits to open maps (0: off)."
