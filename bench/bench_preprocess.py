@@ -11,8 +11,7 @@ time (on a loaded machine the wall clock includes time spent waiting for a core;
 commit) with this same script, so that before/after figures come from identical stages and frame.
 
 The last rows time preprocess_frame as the service runs it, with a one-thread helper pool (the normals
-and the pyramid's self_edges tables on the helper, the rest on the calling thread); its CPU time is the
-calling thread's only.
+on the helper, the pyramid on the calling thread); its CPU time is the calling thread's only.
 
 When the compiled kernels (model/geometry/_fastgeom.c) are built, every stage is timed twice in the
 same run, with them and with the numpy path (fastgeom.numpy_only()), and the two outputs are compared.
@@ -220,7 +219,7 @@ def main(argv: list[str] | None = None) -> None:
                 np_median, np_fastest, np_cpu = timings_ms(fn, repeats)
             line += f"   | numpy {np_median:7.2f} ({np_fastest:6.2f})  cpu {np_cpu:7.2f}"
         print(line)
-    # The service's form: a one-thread helper pool takes the normals and the pyramid's self_edges tables.
+    # The service's form: a one-thread helper pool takes the normals while this thread builds the pyramid.
     with ThreadPoolExecutor(1) as helper:
         median, fastest, cpu = timings_ms(lambda: preprocess_frame(frame, cfg, executor=helper), repeats)
         print(f"  {'total, with a 1-thread helper pool':34s} {median:7.2f} ({fastest:6.2f})  cpu {cpu:7.2f}")

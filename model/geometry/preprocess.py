@@ -276,12 +276,11 @@ def _network_input(
     # the drawn points (a fifth less work than all of them).
     drawn, inverse = np.unique(idx, return_inverse=True)
     xyz_drawn = vox_xyz[idx]
-    # The normals and the pyramid depend on the positions only, and their kernels release the GIL: with
-    # an executor the normals and the pyramid's self_edges tables run on it while this thread samples
-    # the levels and computes the edges tables (same results, about half the latency on two cores).
+    # The normals and the pyramid depend on the positions only, and both kernels release the GIL: with
+    # an executor they run side by side (same results, about the shorter one's time less latency).
     normals_at_drawn = partial(estimate_normals, vox_xyz, cfg.normal_k, at=drawn)
     pending = None if executor is None else executor.submit(normals_at_drawn)
-    pyramid = build_pyramid(xyz_drawn, cfg.pyramid, executor)
+    pyramid = build_pyramid(xyz_drawn, cfg.pyramid)
     at_drawn = normals_at_drawn() if pending is None else pending.result()
     points = np.concatenate([xyz_drawn, at_drawn[inverse], vox_rgb[idx]], axis=1)
     points.flags.writeable = False

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from concurrent.futures import Executor
 from dataclasses import dataclass
 
 import numpy as np
@@ -62,15 +61,11 @@ class Pyramid:
         return tuple(int(a.shape[0]) for a in self.absolute)
 
 
-def build_pyramid(
-    xyz: np.ndarray, cfg: PyramidConfig | None = None, executor: Executor | None = None
-) -> Pyramid:
+def build_pyramid(xyz: np.ndarray, cfg: PyramidConfig | None = None) -> Pyramid:
     """Build the pyramid of xyz [n_0 x 3] (n_0 = 3000 for the network): FPS level by level, then kNN.
 
     Level s+1 is sampled from level s (nested subsets, as the authors' SampleKNN does), so each level is
-    spread evenly over the previous one. All arrays are read-only. With an executor (a thread pool), the
-    self_edges tables are computed on it while this thread computes the edges tables: the kNN kernels
-    release the GIL, so on two cores the tables take about half the time. Same result either way.
+    spread evenly over the previous one. All arrays are read-only.
     """
     cfg = PyramidConfig() if cfg is None else cfg
     if xyz.ndim != 2 or xyz.shape[1] != 3 or not np.isfinite(xyz).all():
@@ -79,26 +74,18 @@ def build_pyramid(
         raise GeometryError(
             f"the pyramid needs more than {max(cfg.sizes[0], cfg.knn[0])} points, got {xyz.shape[0]}"
         )
-    # FPS first (sequential: each level samples the previous one), then the 2L independent kNN tables.
-    level_xyz = [np.ascontiguousarray(xyz, dtype=np.float64)]
-    levels: list[np.ndarray] = []
-    for size in cfg.sizes:
-        idx = farthest_point_sampling(level_xyz[-1], size)
+    level_xyz = np.ascontiguousarray(xyz, dtype=np.float64)
+    level_abs = np.arange(xyz.shape[0], dtype=np.int64)
+    levels, absolute, edges, self_edges = [], [level_abs], [], []
+    for size, k in zip(cfg.sizes, cfg.knn, strict=True):
+        idx = farthest_point_sampling(level_xyz, size)
+        next_xyz = level_xyz[idx]
+        edges.append(knn_table(next_xyz, level_xyz, k, query_indices=idx))
+        self_edges.append(knn_table(next_xyz, next_xyz, k, query_indices=np.arange(size)))
         levels.append(idx)
-        level_xyz.append(level_xyz[-1][idx])
-
-    def self_table(s: int) -> np.ndarray:
-        return knn_table(
-            level_xyz[s + 1], level_xyz[s + 1], cfg.knn[s], query_indices=np.arange(cfg.sizes[s])
-        )
-
-    steps = range(len(cfg.sizes))
-    pending = None if executor is None else [executor.submit(self_table, s) for s in steps]
-    edges = [knn_table(level_xyz[s + 1], level_xyz[s], cfg.knn[s], query_indices=levels[s]) for s in steps]
-    self_edges = [self_table(s) for s in steps] if pending is None else [f.result() for f in pending]
-    absolute = [np.arange(xyz.shape[0], dtype=np.int64)]
-    for idx in levels:
-        absolute.append(absolute[-1][idx])
+        level_abs = level_abs[idx]
+        absolute.append(level_abs)
+        level_xyz = next_xyz
     for a in (*levels, *absolute, *edges, *self_edges):
         a.flags.writeable = False
     return Pyramid(

@@ -76,17 +76,6 @@ def test_read_only_and_deterministic(cloud: np.ndarray) -> None:
         assert not x.flags.writeable
 
 
-def test_an_executor_changes_nothing(cloud: np.ndarray) -> None:
-    from concurrent.futures import ThreadPoolExecutor
-
-    alone = build_pyramid(cloud)
-    with ThreadPoolExecutor(1) as pool:
-        shared = build_pyramid(cloud, executor=pool)
-    for name in ("levels", "absolute", "edges", "self_edges"):
-        for x, y in zip(getattr(alone, name), getattr(shared, name), strict=True):
-            assert np.array_equal(x, y) and not y.flags.writeable
-
-
 def test_repeated_points(cloud: np.ndarray) -> None:
     # 1000 distinct points repeated to 3000, as a frame short of geometry gives.
     pts = np.concatenate([cloud[:1000]] * 3)
