@@ -41,7 +41,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests" / "service"))
 
 import server_process  # noqa: E402
-from latency_stats import percentiles  # noqa: E402
+from latency_stats import percentiles, target_stage_sums  # noqa: E402
 from synthetic_map import append_synthetic_frames  # noqa: E402
 from wire_frames import frame_body, query_of  # noqa: E402
 
@@ -113,18 +113,22 @@ def latency(url: str, bodies: list[bytes], count: int) -> dict:
     """Sequential queries: client and per-stage server percentiles."""
     client: list[float] = []
     stages: dict[str, list[float]] = {s: [] for s in STAGES}
+    timings: list[dict[str, float]] = []
     with httpx.Client(base_url=url, timeout=120) as http:
         for body in bodies[:2]:  # warm-up: first requests pay for connection set-up and caches
             localize_once(http, body)
         for i in range(count):
             ms, out = localize_once(http, bodies[i % len(bodies)])
             client.append(ms)
+            timings.append(out["timing_ms"])
             for stage in STAGES:
                 if stage in out["timing_ms"]:
                     stages[stage].append(out["timing_ms"][stage])
     return {
         "client_ms": percentiles(client),
         "server_stage_ms": {s: percentiles(v) for s, v in stages.items()},
+        # per request: decode + preprocess + embed + search + rerank, the issue-7 target's quantity
+        "target_stages_ms": percentiles(target_stage_sums(timings)),
         "transport_overhead_ms_p50": round(
             float(np.percentile(client, 50) - np.percentile(stages["total"], 50)), 2
         ),

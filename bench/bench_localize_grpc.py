@@ -40,7 +40,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests" / "service" / "grpc"))
 
 from grpc_harness import start_server, stop_server  # noqa: E402
-from latency_stats import percentiles  # noqa: E402
+from latency_stats import percentiles, target_stage_sums  # noqa: E402
 from synthetic_map import append_synthetic_frames  # noqa: E402
 
 from proto.placerec.v1 import placerec_pb2 as pb  # noqa: E402
@@ -120,6 +120,7 @@ def latency(url: str, requests: list[pb.LocalizeRequest], count: int) -> dict:
     wall: list[float] = []
     overhead: list[float] = []
     stages: dict[str, list[float]] = {s: [] for s in STAGES}
+    timings: list[dict[str, float]] = []
     statuses: dict[str, int] = {}
     with connect(url) as client:
         for i in range(count):
@@ -128,6 +129,7 @@ def latency(url: str, requests: list[pb.LocalizeRequest], count: int) -> dict:
             wall.append((time.perf_counter() - t0) * 1000.0)
             # What gRPC adds: serialisation, the frame's bytes over loopback, the hop to a worker thread.
             overhead.append(wall[-1] - reply.timing_ms["total"])
+            timings.append(dict(reply.timing_ms))
             for stage in STAGES:
                 if stage in reply.timing_ms:
                     stages[stage].append(reply.timing_ms[stage])
@@ -139,6 +141,8 @@ def latency(url: str, requests: list[pb.LocalizeRequest], count: int) -> dict:
         "transport_overhead_ms": percentiles(overhead),
         "request_bytes": int(np.mean([r.ByteSize() for r in requests])),
         "server_stage_ms": {s: percentiles(v) for s, v in stages.items() if v},
+        # per request: decode + preprocess + embed + search + rerank, the issue-7 target's quantity
+        "target_stages_ms": percentiles(target_stage_sums(timings)),
         "statuses": statuses,
     }
 
@@ -272,6 +276,8 @@ def main() -> None:
     print(f"localize end to end (client): p50 {lat['client_ms']['p50']} ms, p99 {lat['client_ms']['p99']} ms")
     for stage, p in lat["server_stage_ms"].items():
         print(f"  server {stage:<10} p50 {p['p50']:>8} ms  p99 {p['p99']:>8} ms")
+    t = lat["target_stages_ms"]
+    print(f"  decode+preprocess+embed+search+rerank per request: p50 {t['p50']} ms, p99 {t['p99']} ms")
     for row in result["throughput"]:
         print(
             f"{row['clients']} client(s): {row['queries_per_s']} q/s, p50 {row['client_ms']['p50']} ms, "

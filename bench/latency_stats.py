@@ -16,3 +16,12 @@ def percentiles(values: list[float]) -> dict[str, float | int | None]:
         "mean": round(float(arr.mean()), 2),
         "n": int(arr.size),
     }
+
+
+#: The stages the issue-7 latency target adds up: decode + preprocess + embed + search + rerank.
+TARGET_STAGES: tuple[str, ...] = ("decode", "preprocess", "embed", "search", "rerank")
+
+
+def target_stage_sums(timings: list[dict[str, float]]) -> list[float]:
+    """Per request, the sum of its TARGET_STAGES timings (ms); a request missing one is left out."""
+    return [sum(t[s] for s in TARGET_STAGES) for t in timings if all(s in t for s in TARGET_STAGES)]
