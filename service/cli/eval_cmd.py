@@ -13,6 +13,8 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 
+from service.cli.ranking_options import GlobalWeight, ranking_config
+
 if TYPE_CHECKING:
     from model.ranking import RankingConfig
 
@@ -86,9 +88,7 @@ def evaluate(
             "'fused' (as `placerec export --ranking`). Recall reports always show both."
         ),
     ] = "local",
-    global_weight: Annotated[
-        float, typer.Option(help="Weight of the global cosine in the fused score, in [0.1, 0.9].")
-    ] = 0.5,
+    global_weight: GlobalWeight = 0.5,
 ) -> None:
     """Evaluate: export predictions, then Recall@K (strict and loose GT), chance, timings, plot."""
     from model.checkpoint import CheckpointError, read_checkpoint
@@ -96,16 +96,12 @@ def evaluate(
     from model.evaluation.evaluate import EvalConfig
     from model.evaluation.evaluate import evaluate as run_eval
     from model.evaluation.report import write_report
-    from model.ranking import RankingConfig
     from model.training.frame_table import DatasetError, DatasetSelection, FrameTable
     from model.training.threads import host_info, set_threads
 
     set_threads(threads)
-    try:
-        order = RankingConfig(mode=ranking, global_weight=global_weight)  # type: ignore[arg-type]
-        fused = RankingConfig(mode="fused", global_weight=global_weight)
-    except ValueError as err:
-        raise typer.BadParameter(str(err)) from err
+    order = ranking_config(ranking, global_weight)
+    fused = ranking_config("fused", global_weight)
     if pose:
         _evaluate_poses(data, checkpoint, split, out, rerank_top, max_queries, cache_dir, calibrate_on, order)
         return

@@ -14,6 +14,8 @@ from typing import Annotated
 
 import typer
 
+from service.cli.ranking_options import GlobalWeight, ranking_config
+
 
 def export(
     out: Annotated[Path, typer.Option("--out", help="Model folder to write (created).")],
@@ -39,9 +41,7 @@ def export(
             "'fused' (GLOBAL_WEIGHT * cosine + (1 - GLOBAL_WEIGHT) * reranker score, the authors' formula)."
         ),
     ] = "local",
-    global_weight: Annotated[
-        float, typer.Option(help="Weight of the global cosine in the fused score, in [0.1, 0.9].")
-    ] = 0.5,
+    global_weight: GlobalWeight = 0.5,
 ) -> None:
     """Export a trained checkpoint, or an untrained variant, to a model folder; print a JSON summary."""
     if (checkpoint is None) == (variant is None):
@@ -53,15 +53,11 @@ def export(
 
     from model.checkpoint import CheckpointError
     from model.export import ExportConfig, main
-    from model.ranking import RankingConfig
     from model.variants import VARIANTS
 
     if variant is not None and variant not in VARIANTS:
         raise typer.BadParameter(f"unknown variant {variant!r}; known: {', '.join(sorted(VARIANTS))}")
-    try:
-        order = RankingConfig(mode=ranking, global_weight=global_weight)  # type: ignore[arg-type]
-    except ValueError as err:
-        raise typer.BadParameter(str(err)) from err
+    order = ranking_config(ranking, global_weight)
     cfg = ExportConfig(
         out_dir=out,
         checkpoint=checkpoint,
