@@ -334,8 +334,8 @@ def export_model_dir(
     """Write `model` as a model folder (encoder.onnx, reranker.onnx, sidecars) into out_dir; returns it.
 
     trained: False marks a random initialisation in the sidecars. ranking: see ExportConfig.
-    checkpoint: the file the weights came from, named in the sidecars and copied to out_dir/checkpoint.pt (it must hold this model: a
-    checkpoint whose fingerprint differs is refused).
+    checkpoint: the file the weights came from, named in the sidecars and copied to
+    out_dir/checkpoint.pt (it must hold this model: a checkpoint whose fingerprint differs is refused).
     """
     cfg = ExportConfig(out_dir=Path(out_dir), force=force, verify=verify, ranking=ranking or RankingConfig())
     source: dict[str, Any] = {"checkpoint": None if checkpoint is None else str(checkpoint), "variant": None}

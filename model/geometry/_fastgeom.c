@@ -621,8 +621,7 @@ static void normal_one(const double *pts, const int64_t *nbr, Py_ssize_t k, cons
 {
     double mx = 0.0, my = 0.0, mz = 0.0, c[6] = {0.0, 0.0, 0.0, 0.0, 0.0, 0.0};
     double a, b, cc, d, e, f, mean, off, spread, safe, b00, b11, b22, b01, b12, b02, det, angle, smallest;
-    double r[3][3], cr[3][3], sq[3], best_sq, scale, nrm, to0, to1, to2;
-    const double *self;
+    double r[3][3], cr[3][3], sq[3], best_sq, scale, nrm;
     Py_ssize_t j, best, t;
     for (j = 0; j < k; j++) {
         const double *p = pts + 3 * nbr[j];
@@ -680,12 +679,11 @@ static void normal_one(const double *pts, const int64_t *nbr, Py_ssize_t k, cons
     if (scale < 2.2250738585072014e-308) scale = 2.2250738585072014e-308;
     *unstable = best_sq <= (1e-4 * scale * scale) * (1e-4 * scale * scale);
     nrm = sqrt(*unstable ? 1.0 : best_sq);
-    self = view; /* viewpoint minus centre, for the orientation */
     out[0] = cr[best][0] / nrm;
     out[1] = cr[best][1] / nrm;
     out[2] = cr[best][2] / nrm;
-    to0 = self[0], to1 = self[1], to2 = self[2];
-    if (out[0] * to0 + out[1] * to1 + out[2] * to2 < 0.0) {
+    /* view is the viewpoint minus the centre: the normal faces it */
+    if (out[0] * view[0] + out[1] * view[1] + out[2] * view[2] < 0.0) {
         out[0] = -out[0];
         out[1] = -out[1];
         out[2] = -out[2];

@@ -8,6 +8,7 @@ import numpy as np
 import torch
 
 from model.cscpr import CSCPRModel
+from model.evaluation.evaluate import candidate_cosines
 from model.evaluation.protocol import Protocol, build_protocol
 from model.evaluation.recall import ranking_by_similarity, recall_at_k, rerank_top
 from model.ranking import RankingConfig, final_scores
@@ -29,10 +30,6 @@ class ValidationSet:
         scenes = list(range(len(table.scenes)))
         proto = build_protocol(table, scenes, scenes).subset(max_queries, seed)
         return ValidationSet(table, proto)
-
-
-def _unit(x: np.ndarray) -> np.ndarray:
-    return x / np.maximum(np.linalg.norm(x, axis=-1, keepdims=True), 1e-12)
 
 
 @torch.no_grad()
@@ -65,7 +62,8 @@ def validate(model: CSCPRModel, val: ValidationSet, top: int = 20, rerank: bool 
         )
         model.train(was)
         result["rerank_r1"] = float(recall_at_k(rerank_top(ranked, scores), gt, 1)[0])
-        cos = np.take_along_axis(_unit(db_desc)[None] @ _unit(q_desc)[:, :, None], ranked[:, :, None], 1)
-        fused = final_scores(cos[:, :, 0], scores, RankingConfig(mode="fused"))
+        # out.descriptor holds the queries' rows first, then the database's.
+        cos = candidate_cosines(out.descriptor, np.arange(len(queries)), len(queries) + ranked)
+        fused = final_scores(cos, scores, RankingConfig(mode="fused"))
         result["fused_r1"] = float(recall_at_k(rerank_top(ranked, fused), gt, 1)[0])
     return result
