@@ -11,7 +11,9 @@ time (on a loaded machine the wall clock includes time spent waiting for a core;
 commit) with this same script, so that before/after figures come from identical stages and frame.
 
 The last rows time preprocess_frame as the service runs it, with a one-thread helper pool (the normals
-on the helper, the pyramid on the calling thread); its CPU time is the calling thread's only.
+on the helper, the pyramid on the calling thread); its CPU time is the calling thread's only. The
+"served widths" rows build the kNN tables only as wide as the shipped cpu model reads them
+(EncoderConfig.table_widths: 16 of the 98 level-0 neighbours), as the service does.
 
 When the compiled kernels (model/geometry/_fastgeom.c) are built, every stage is timed twice in the
 same run, with them and with the numpy path (fastgeom.numpy_only()), and the two outputs are compared.
@@ -165,6 +167,18 @@ def parse_args(argv: list[str]) -> int:
     return repeats
 
 
+def _served_widths() -> object | None:
+    """The kNN table widths the served cpu model reads (EncoderConfig.table_widths), or None for a
+    checkout from before tables were narrowed."""
+    from model.encoders.config import EncoderConfig
+    from model.variants import get_variant
+
+    if not hasattr(EncoderConfig, "table_widths"):
+        return None
+    cfg = get_variant("cpu")
+    return cfg.encoder.table_widths(cfg.preprocess.pyramid)
+
+
 def main(argv: list[str] | None = None) -> None:
     """Run the benchmark and print one line per stage."""
     argv = sys.argv[1:] if argv is None else argv
@@ -202,6 +216,9 @@ def main(argv: list[str] | None = None) -> None:
         "FPS pyramid + kNN": lambda: build_pyramid(level0, cfg.pyramid),
         "total preprocess_frame": lambda: preprocess_frame(frame, cfg),
     }
+    served = _served_widths()
+    if served is not None:
+        stages["FPS pyramid + kNN, served widths"] = lambda: build_pyramid(level0, cfg.pyramid, served)
     print(
         f"frame: {source}, {width}x{height}, stride {stride} -> {cloud.xyz.shape[0]} points, "
         f"voxel {voxel:.4f} m -> {vox_xyz.shape[0]} distinct -> {cfg.num_points}"
@@ -224,6 +241,23 @@ def main(argv: list[str] | None = None) -> None:
         median, fastest, cpu = timings_ms(lambda: preprocess_frame(frame, cfg, executor=helper), repeats)
         print(f"  {'total, with a 1-thread helper pool':34s} {median:7.2f} ({fastest:6.2f})  cpu {cpu:7.2f}")
         helped = preprocess_frame(frame, cfg, executor=helper)
+        if served is not None:
+            median, fastest, cpu = timings_ms(
+                lambda: preprocess_frame(frame, cfg, executor=helper, widths=served), repeats
+            )
+            print(
+                f"  {'total, helper pool, served widths':34s} {median:7.2f} ({fastest:6.2f})  cpu {cpu:7.2f}"
+            )
+            narrow = preprocess_frame(frame, cfg, widths=served)
+            same = all(
+                np.array_equal(a, b)
+                for a, b in zip(
+                    (*helped.pyramid.narrowed(served).edges, *helped.pyramid.narrowed(served).self_edges),
+                    (*narrow.edges, *narrow.self_edges),
+                    strict=True,
+                )
+            )
+            print(f"served-width tables are the full tables' first columns: {same}")
     print(f"with and without the helper pool identical: {_same_input(helped, preprocess_frame(frame, cfg))}")
     if compiled:
         with fastgeom.numpy_only():

@@ -210,7 +210,8 @@ class Recognizer:
             face[2 * axis, :, axis] = -1.0
             face[2 * axis + 1, :, axis] = 1.0
         xyz = (face.reshape(-1, 3) + np.array([0.0, 0.0, 2.5])).astype(np.float32)
-        embedding = self.runtime.embed(preprocess_points(xyz, None, self.runtime.preprocess_config))
+        net = preprocess_points(xyz, None, self.runtime.preprocess_config, widths=self.runtime.table_widths)
+        embedding = self.runtime.embed(net)
         self.runtime.rerank(embedding.centres, embedding.centres[None])
         return self.runtime.descriptor_dim, self.runtime.num_centres, self.runtime.centre_dim
 
@@ -326,12 +327,12 @@ class Recognizer:
 
     # frames --------------------------------------------------------------------------------------
     def _network_input(self, decoded: RGBDFrame | DecodedPoints) -> NetworkInput:
-        cfg = self.runtime.preprocess_config
+        cfg, widths = self.runtime.preprocess_config, self.runtime.table_widths
         field = "points.xyz" if isinstance(decoded, DecodedPoints) else "depth"
         try:
             if isinstance(decoded, DecodedPoints):
-                return preprocess_points(decoded.xyz, decoded.rgb, cfg, executor=self._helpers)
-            return preprocess_frame(decoded, cfg, executor=self._helpers)
+                return preprocess_points(decoded.xyz, decoded.rgb, cfg, executor=self._helpers, widths=widths)
+            return preprocess_frame(decoded, cfg, executor=self._helpers, widths=widths)
         except TooLittleGeometryError as exc:
             raise InvalidInput(f"{field}: {exc}", field) from exc
         except GeometryError as exc:

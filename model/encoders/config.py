@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from model.geometry.pyramid import PyramidConfig, TableWidths
 from model.networks.pcf import PCFConfig
 
 NUM_STAGES = 4  # the encoder's forward names its inputs for 4 stages over a 5-level pyramid
@@ -89,6 +90,17 @@ class EncoderConfig:
         """Neighbours reducer `stage` reads from tables of `available` columns."""
         k = self.reducer_neighbours[stage]
         return available if k is None else min(k, available)
+
+    def table_widths(self, pyramid: PyramidConfig) -> TableWidths:
+        """The columns of each kNN table of `pyramid` this encoder reads: the tables its graph is fed.
+
+        edges_0 and self_edges_s are read by reducer s only (reducer_knn of them); edges_s, s >= 1, also
+        by stage s-1, in full. self_edges of the last level is read by no one and stays at its K.
+        """
+        knn = pyramid.knn
+        edges = (self.reducer_knn(0, knn[0]), *knn[1:])
+        self_edges = tuple(self.reducer_knn(s, k) if s < NUM_STAGES else k for s, k in enumerate(knn))
+        return TableWidths(edges=edges, self_edges=self_edges)
 
     def pcf(self, heads: int) -> PCFConfig:
         """The PCF sizes of this encoder with `heads` guidance heads."""

@@ -37,18 +37,22 @@ class TensorSpec:
 
 
 def encoder_input_specs(model: CSCPRModel) -> tuple[TensorSpec, ...]:
-    """The encoder graph's inputs (model.geometry.network_feed names) with this model's pyramid sizes."""
+    """The encoder graph's inputs (model.geometry.network_feed names) with this model's pyramid sizes.
+
+    The kNN tables are as wide as the encoder reads them (EncoderConfig.table_widths), so serving builds
+    only those columns; the runtime reads the widths back from these specs.
+    """
     pre = model.cfg.preprocess
     sizes = (pre.num_points, *pre.pyramid.sizes)
-    knn = pre.pyramid.knn
+    widths = model.cfg.encoder.table_widths(pre.pyramid)
     specs = {
         "points": TensorSpec("points", "float32", (BATCH_AXIS, pre.num_points, model.cfg.encoder.in_channels))
     }
     for s in range(1, len(sizes)):
         specs[f"idx_{s}"] = TensorSpec(f"idx_{s}", "int64", (BATCH_AXIS, sizes[s]))
-    for s in range(len(knn)):
-        for prefix in ("edges", "self_edges"):
-            specs[f"{prefix}_{s}"] = TensorSpec(f"{prefix}_{s}", "int64", (BATCH_AXIS, sizes[s + 1], knn[s]))
+    for s in range(len(pre.pyramid.knn)):
+        for prefix, width in (("edges", widths.edges[s]), ("self_edges", widths.self_edges[s])):
+            specs[f"{prefix}_{s}"] = TensorSpec(f"{prefix}_{s}", "int64", (BATCH_AXIS, sizes[s + 1], width))
     return tuple(specs[name] for name in model.input_names)
 
 

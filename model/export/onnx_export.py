@@ -217,7 +217,11 @@ def export_encoder(
 ) -> Path:
     """Write the encoder graph (encoder + SCC + centre coordinates) and its sidecar to path."""
     inputs, outputs = encoder_input_specs(model), encoder_output_specs(model)
-    frames = sample_inputs(model.cfg.preprocess, count=3, seed=cfg.seed)
+    pre = model.cfg.preprocess
+    # The graph is fed tables as wide as the encoder reads them; it is checked against the model fed the
+    # full tables training uses, so a narrowed table that is not the full one's prefix fails the export.
+    frames = sample_inputs(pre, count=3, seed=cfg.seed, widths=model.cfg.encoder.table_widths(pre.pyramid))
+    full_frames = sample_inputs(pre, count=3, seed=cfg.seed)
     arrays = collate_arrays(frames[:2])
     args = tuple(torch.from_numpy(arrays[s.name]) for s in inputs)
     tmp = _temp_path(path)
@@ -227,10 +231,10 @@ def export_encoder(
         session = _session(tmp) if cfg.verify else None
         if session is not None:
             worst = 0.0
-            for group in (frames[2:], frames):  # batch sizes 1 and 3: neither is the traced 2
-                feed = collate_arrays(group)
+            for group in (slice(2, 3), slice(0, 3)):  # batch sizes 1 and 3: neither is the traced 2
+                feed, full = collate_arrays(frames[group]), collate_arrays(full_frames[group])
                 with torch.no_grad():
-                    want = tuple(model.embed({k: torch.from_numpy(v) for k, v in feed.items()}))
+                    want = tuple(model.embed({k: torch.from_numpy(v) for k, v in full.items()}))
                 got = session.run([s.name for s in outputs], {s.name: feed[s.name] for s in inputs})
                 worst = max(worst, _max_diff(got, want, path, cfg.tolerance))
             verification = {"frames": len(frames), "max_abs_diff": worst, "tolerance": cfg.tolerance}

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from model.geometry.preprocess import NetworkInput, PreprocessConfig, preprocess_points
+from model.geometry.pyramid import TableWidths
 
 
 def room_cloud(seed: int, n: int = 30_000) -> tuple[np.ndarray, np.ndarray]:
@@ -31,6 +32,9 @@ def room_cloud(seed: int, n: int = 30_000) -> tuple[np.ndarray, np.ndarray]:
     return xyz.astype(np.float32), rgb.astype(np.float32)
 
 
-def sample_inputs(cfg: PreprocessConfig, count: int = 2, seed: int = 0) -> list[NetworkInput]:
-    """`count` preprocessed synthetic frames (room_cloud of seeds seed, seed+1, ...)."""
-    return [preprocess_points(*room_cloud(seed + i), cfg=cfg) for i in range(count)]
+def sample_inputs(
+    cfg: PreprocessConfig, count: int = 2, seed: int = 0, widths: TableWidths | None = None
+) -> list[NetworkInput]:
+    """`count` preprocessed synthetic frames (room_cloud of seeds seed, seed+1, ...), kNN tables `widths`
+    wide (default: full)."""
+    return [preprocess_points(*room_cloud(seed + i), cfg=cfg, widths=widths) for i in range(count)]

@@ -27,7 +27,11 @@ def _dense_knn(query: np.ndarray, reference: np.ndarray, k: int, self_index: np.
 
 
 def knn_table(
-    query: np.ndarray, reference: np.ndarray, k: int, query_indices: np.ndarray | None = None
+    query: np.ndarray,
+    reference: np.ndarray,
+    k: int,
+    query_indices: np.ndarray | None = None,
+    prefix_of: int | None = None,
 ) -> np.ndarray:
     """Indices [M x k] int64 into reference [N x 3] of the k nearest neighbours of each query [M x 3].
 
@@ -36,6 +40,9 @@ def knn_table(
     the farthest when the point itself is not among them (a duplicate of it is); without it the first
     column is dropped, as the authors do. Naming the indices keeps "a point is never its own neighbour"
     true even when the cloud holds repeated points, whose distance ties make the first column arbitrary.
+
+    prefix_of (K > k): the table is exactly the first k columns of the K-wide one, ties broken as there,
+    for about the cost of a k-wide search (see _prefix_table).
     """
     if query.ndim != 2 or query.shape[1] != 3 or reference.ndim != 2 or reference.shape[1] != 3:
         raise GeometryError(
@@ -52,6 +59,10 @@ def knn_table(
             raise GeometryError(f"query_indices must be [{m}], got shape {query_indices.shape}")
     query = np.asarray(query, dtype=np.float64)
     reference = np.asarray(reference, dtype=np.float64)
+    if prefix_of is not None and prefix_of != k:
+        if not k < prefix_of < reference.shape[0]:
+            raise GeometryError(f"need k={k} < prefix_of={prefix_of} < {reference.shape[0]} reference points")
+        return _prefix_table(query, reference, k, prefix_of, query_indices)
     dense = m * reference.shape[0] <= _DENSE_MAX_PAIRS
     rows = None
     if fastgeom.enabled():
@@ -68,6 +79,39 @@ def knn_table(
     if rows is None:
         return _tree_knn(query, reference, k, query_indices)
     table[rows] = _tree_knn(query[rows], reference, k, None if query_indices is None else query_indices[rows])
+    return table
+
+
+def _prefix_table(
+    query: np.ndarray, reference: np.ndarray, k: int, full: int, query_indices: np.ndarray | None
+) -> np.ndarray:
+    """knn_table(query, reference, full, query_indices)[:, :k], computing the full width only where needed.
+
+    A row whose k+1 nearest (k+2 without query_indices, whose first is dropped) are all apart by more
+    than the tie tolerance has one right answer, which the k-wide search finds. Any other row is
+    recomputed exactly as the full table computes it: per row for the tree path (the compiled kernel at
+    full width, numpy's tree where that is tied), the whole table for the dense path, whose tie-breaking
+    is the table's.
+    """
+    if not fastgeom.enabled():
+        return np.ascontiguousarray(knn_table(query, reference, full, query_indices)[:, :k])
+    if query_indices is not None:
+        nbr, dist = fastgeom.knn(query, reference, k + 1, skip=query_indices)
+        table = np.ascontiguousarray(nbr[:, :k])
+    else:
+        nbr, dist = fastgeom.knn(query, reference, k + 2)
+        table = np.ascontiguousarray(nbr[:, 1 : k + 1])
+    uncertain = (np.diff(dist, axis=1) <= fastgeom.tie_tolerance(query, dist)[:, None]).any(axis=1)
+    if not uncertain.any():
+        return table
+    if query.shape[0] * reference.shape[0] <= _DENSE_MAX_PAIRS:
+        return np.ascontiguousarray(knn_table(query, reference, full, query_indices)[:, :k])
+    rows = np.flatnonzero(uncertain)
+    own = None if query_indices is None else query_indices[rows]
+    wide, tied = _compiled_knn(query[rows], reference, full, own)
+    if tied.any():
+        wide[tied] = _tree_knn(query[rows[tied]], reference, full, None if own is None else own[tied])
+    table[rows] = wide[:, :k]
     return table
 
 

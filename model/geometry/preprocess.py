@@ -31,7 +31,7 @@ import numpy as np
 from model.geometry.errors import GeometryError, InvalidPointsError, TooLittleGeometryError
 from model.geometry.frame import RGBDFrame
 from model.geometry.normals import estimate_normals
-from model.geometry.pyramid import Pyramid, PyramidConfig, build_pyramid
+from model.geometry.pyramid import Pyramid, PyramidConfig, TableWidths, build_pyramid
 from model.geometry.rgbd import depth_to_points
 from model.geometry.voxel import count_voxels, fixed_count_indices, voxel_downsample
 
@@ -107,7 +107,7 @@ class NetworkInput:
     points: [num_points x 9] float32 (x, y, z, nx, ny, nz, r, g, b): camera coordinates in metres
         (OpenCV axes), unit normals facing the camera, colour in [0, 1].
     pyramid: nested FPS levels and kNN tables (see Pyramid); edges[s] [n_{s+1} x K_s] index level s,
-        self_edges[s] [n_{s+1} x K_s] index level s+1.
+        self_edges[s] [n_{s+1} x K_s] index level s+1 (W_s columns, not K_s, when built with widths).
     voxel_size: the voxel size chosen for this frame, metres.
     num_distinct: distinct (voxelised) points before fixing the count; < num_points means repeats.
     """
@@ -236,19 +236,20 @@ def preprocess_points(
     cfg: PreprocessConfig | None = None,
     rng: np.random.Generator | None = None,
     executor: Executor | None = None,
+    widths: TableWidths | None = None,
 ) -> NetworkInput:
     """A camera-frame cloud -> NetworkInput (for clients that send points instead of depth).
 
     xyz [N x 3] metres in the camera frame (OpenCV axes; the camera at the origin looking along +z);
     rgb [N x 3] float in [0, 1], uint8, or None (zeros). Points outside min_range < z <= max_range are
     dropped, as from a depth image. rng overrides the seeded draw (e.g. a fresh subset per epoch).
-    executor: see preprocess_frame.
+    executor, widths: see preprocess_frame.
     Raises InvalidPointsError (bad shape, NaN/inf) and TooLittleGeometryError.
     """
     cfg = PreprocessConfig() if cfg is None else cfg
     xyz, rgb = _validated_points(xyz, rgb)
     in_range = (xyz[:, 2] > cfg.min_range) & (xyz[:, 2] <= cfg.max_range)
-    return _network_input(xyz[in_range], rgb[in_range], cfg, rng, executor)
+    return _network_input(xyz[in_range], rgb[in_range], cfg, rng, executor, widths)
 
 
 def _network_input(
@@ -257,6 +258,7 @@ def _network_input(
     cfg: PreprocessConfig,
     rng: np.random.Generator | None,
     executor: Executor | None = None,
+    widths: TableWidths | None = None,
 ) -> NetworkInput:
     """The tail shared by both entry points: in-range xyz [N x 3], rgb [N x 3] float32 -> NetworkInput."""
     if xyz.shape[0] < cfg.min_points:
@@ -280,7 +282,7 @@ def _network_input(
     # an executor they run side by side (same results, about the shorter one's time less latency).
     normals_at_drawn = partial(estimate_normals, vox_xyz, cfg.normal_k, at=drawn)
     pending = None if executor is None else executor.submit(normals_at_drawn)
-    pyramid = build_pyramid(xyz_drawn, cfg.pyramid)
+    pyramid = build_pyramid(xyz_drawn, cfg.pyramid, widths)
     at_drawn = normals_at_drawn() if pending is None else pending.result()
     points = np.concatenate([xyz_drawn, at_drawn[inverse], vox_rgb[idx]], axis=1)
     points.flags.writeable = False
@@ -294,6 +296,7 @@ def preprocess_frame(
     cfg: PreprocessConfig | None = None,
     rng: np.random.Generator | None = None,
     executor: Executor | None = None,
+    widths: TableWidths | None = None,
 ) -> NetworkInput:
     """An RGB-D frame -> NetworkInput: depth back-projected with the frame's own intrinsics.
 
@@ -301,7 +304,8 @@ def preprocess_frame(
     resolution is sampled at the matching pixel; a frame without colour gets rgb = 0.
     Same frame + same cfg (seed) -> identical output, with or without `executor` (a thread pool that
     computes the normals while this thread builds the pyramid: lower latency on an idle multi-core
-    machine). Raises GeometryError subclasses.
+    machine). widths narrows the kNN tables to the prefixes a model reads (build_pyramid; default: all
+    K_s). Raises GeometryError subclasses.
     """
     cfg = PreprocessConfig() if cfg is None else cfg
     height, width = frame.shape
@@ -315,4 +319,4 @@ def preprocess_frame(
         stride=pixel_stride(height, width, cfg.max_pixels),
     )
     # depth_to_points already dropped invalid and out-of-range depth, and its points are finite.
-    return _network_input(cloud.xyz, cloud.rgb, cfg, rng, executor)
+    return _network_input(cloud.xyz, cloud.rgb, cfg, rng, executor, widths)

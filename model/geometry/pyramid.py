@@ -36,14 +36,44 @@ class PyramidConfig:
                 raise GeometryError(f"knn[{s}]={k} needs 0 < k < {size} (the size of level {s + 1})")
 
 
+@dataclass(frozen=True)
+class TableWidths:
+    """How many columns of each kNN table are built: the nearest W_s of the K_s neighbours, a prefix.
+
+    A model that reads only a prefix of a table (EncoderConfig.reducer_neighbours) is served tables of
+    that width: the kNN search, the largest part of preprocessing, costs about its output size, and the
+    rows are sorted by distance, so the prefix is what the model reads from the full table.
+    edges[s], self_edges[s]: W_s of edges[s] and of self_edges[s], each 0 < W_s <= K_s.
+    """
+
+    edges: tuple[int, ...]
+    self_edges: tuple[int, ...]
+
+    @classmethod
+    def full(cls, cfg: PyramidConfig) -> TableWidths:
+        """Every table at its full K_s (what training builds)."""
+        return cls(edges=tuple(cfg.knn), self_edges=tuple(cfg.knn))
+
+    def check(self, cfg: PyramidConfig) -> None:
+        """Raise GeometryError unless there is one width per table, each within 1..K_s."""
+        for name, widths in (("edges", self.edges), ("self_edges", self.self_edges)):
+            if len(widths) != len(cfg.knn) or any(
+                not 0 < w <= k for w, k in zip(widths, cfg.knn, strict=True)
+            ):
+                raise GeometryError(
+                    f"{name} widths {widths} need one width in 1..K_s per level of knn {cfg.knn}"
+                )
+
+
 @dataclass(frozen=True, eq=False)
 class Pyramid:
     """Nested FPS levels 0..L of a cloud and the kNN tables between them (L = len(config.sizes)).
 
     levels[s]: [n_{s+1}] int64, the points of level s+1 as indices into level s (s = 0..L-1).
     absolute[s]: [n_s] int64, the points of level s as indices into level 0 (s = 0..L; absolute[0] = arange).
-    edges[s]: [n_{s+1} x K_s] int64, each level-(s+1) point's K_s nearest level-s points (self excluded).
-    self_edges[s]: [n_{s+1} x K_s] int64, its K_s nearest level-(s+1) points (self excluded).
+    edges[s]: [n_{s+1} x W_s] int64, each level-(s+1) point's W_s nearest level-s points (self excluded).
+    self_edges[s]: [n_{s+1} x W'_s] int64, its W'_s nearest level-(s+1) points (self excluded).
+    The widths are K_s (PyramidConfig.knn) unless build_pyramid was given narrower TableWidths.
     """
 
     levels: tuple[np.ndarray, ...]
@@ -60,14 +90,38 @@ class Pyramid:
         """(n_0, n_1, ..., n_L)."""
         return tuple(int(a.shape[0]) for a in self.absolute)
 
+    def narrowed(self, widths: TableWidths) -> Pyramid:
+        """This pyramid with every table wider than `widths` cut to its first W_s columns (its W_s nearest
+        neighbours; the same as build_pyramid with those widths). Narrower tables are left as they are."""
 
-def build_pyramid(xyz: np.ndarray, cfg: PyramidConfig | None = None) -> Pyramid:
+        def cut(tables: tuple[np.ndarray, ...], keep: tuple[int, ...]) -> tuple[np.ndarray, ...]:
+            out = []
+            for table, w in zip(tables, keep, strict=True):
+                if table.shape[1] > w:
+                    table = np.ascontiguousarray(table[:, :w])
+                    table.flags.writeable = False
+                out.append(table)
+            return tuple(out)
+
+        edges, self_edges = cut(self.edges, widths.edges), cut(self.self_edges, widths.self_edges)
+        if all(a is b for a, b in zip((*edges, *self_edges), (*self.edges, *self.self_edges), strict=True)):
+            return self
+        return Pyramid(levels=self.levels, absolute=self.absolute, edges=edges, self_edges=self_edges)
+
+
+def build_pyramid(
+    xyz: np.ndarray, cfg: PyramidConfig | None = None, widths: TableWidths | None = None
+) -> Pyramid:
     """Build the pyramid of xyz [n_0 x 3] (n_0 = 3000 for the network): FPS level by level, then kNN.
 
     Level s+1 is sampled from level s (nested subsets, as the authors' SampleKNN does), so each level is
-    spread evenly over the previous one. All arrays are read-only.
+    spread evenly over the previous one. widths (default: all K_s) narrows the tables to the nearest W_s
+    neighbours, exactly the first W_s columns of the full tables (knn_table's prefix_of); the levels do
+    not depend on it. All arrays are read-only.
     """
     cfg = PyramidConfig() if cfg is None else cfg
+    widths = TableWidths.full(cfg) if widths is None else widths
+    widths.check(cfg)
     if xyz.ndim != 2 or xyz.shape[1] != 3 or not np.isfinite(xyz).all():
         raise GeometryError(f"xyz must be a finite [N x 3] array, got shape {xyz.shape}")
     if xyz.shape[0] <= cfg.sizes[0] or xyz.shape[0] <= cfg.knn[0]:
@@ -77,11 +131,11 @@ def build_pyramid(xyz: np.ndarray, cfg: PyramidConfig | None = None) -> Pyramid:
     level_xyz = np.ascontiguousarray(xyz, dtype=np.float64)
     level_abs = np.arange(xyz.shape[0], dtype=np.int64)
     levels, absolute, edges, self_edges = [], [level_abs], [], []
-    for size, k in zip(cfg.sizes, cfg.knn, strict=True):
+    for size, k, k_edges, k_self in zip(cfg.sizes, cfg.knn, widths.edges, widths.self_edges, strict=True):
         idx = farthest_point_sampling(level_xyz, size)
         next_xyz = level_xyz[idx]
-        edges.append(knn_table(next_xyz, level_xyz, k, query_indices=idx))
-        self_edges.append(knn_table(next_xyz, next_xyz, k, query_indices=np.arange(size)))
+        edges.append(knn_table(next_xyz, level_xyz, k_edges, query_indices=idx, prefix_of=k))
+        self_edges.append(knn_table(next_xyz, next_xyz, k_self, query_indices=np.arange(size), prefix_of=k))
         levels.append(idx)
         level_abs = level_abs[idx]
         absolute.append(level_abs)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -14,6 +15,7 @@ from model.geometry.errors import GeometryError, TooLittleGeometryError
 from model.geometry.frame import RGBDFrame
 from model.geometry.network_feed import collate_arrays
 from model.geometry.preprocess import NetworkInput, PreprocessConfig, preprocess_frame
+from model.geometry.pyramid import Pyramid, TableWidths
 from model.ranking import RankingConfig
 from service.runtime.config import RuntimeConfig
 from service.runtime.embedding import Embedding
@@ -77,6 +79,7 @@ class ModelRuntime:
                 f"{rr_path}: query_centres {query.shape} do not match the encoder's centres {centres.shape[1:]}"
             )
         self._preprocess = self._read_preprocess_config()
+        self._widths = self._read_table_widths()
         self._ranking = self._read_ranking()
 
     @classmethod
@@ -90,6 +93,26 @@ class ModelRuntime:
             return config_from_dict(PreprocessConfig, config.get("preprocess", {}), "config.preprocess")
         except (ConfigFormatError, GeometryError) as err:
             raise ModelFormatError(f"{self._files.encoder.path}: sidecar preprocess config: {err}") from err
+
+    def _read_table_widths(self) -> TableWidths:
+        # The graph declares how many columns of each kNN table it reads (model.export.graphs); a table it
+        # does not take is built at its full K, and so is every table of an export from before narrowing.
+        knn = self._preprocess.pyramid.knn
+        specs = {spec.name: spec for spec in self._encoder_inputs}
+
+        def width(name: str, s: int) -> int:
+            spec = specs.get(f"{name}_{s}")
+            return knn[s] if spec is None else _static(spec, 2, self._files.encoder.path)
+
+        widths = TableWidths(
+            edges=tuple(width("edges", s) for s in range(len(knn))),
+            self_edges=tuple(width("self_edges", s) for s in range(len(knn))),
+        )
+        try:
+            widths.check(self._preprocess.pyramid)
+        except GeometryError as err:
+            raise ModelFormatError(f"{self._files.encoder.path}: kNN table inputs: {err}") from err
+        return widths
 
     def _read_ranking(self) -> RankingConfig:
         # A sidecar written before the ranking entry existed ranks by the reranker score (the old behaviour).
@@ -129,6 +152,11 @@ class ModelRuntime:
         return self._preprocess
 
     @property
+    def table_widths(self) -> TableWidths:
+        """How many nearest neighbours of each kNN table the encoder graph reads (preprocess with these)."""
+        return self._widths
+
+    @property
     def descriptor_dim(self) -> int:
         """Length D of the global descriptor (256)."""
         return self._descriptor_dim
@@ -146,7 +174,7 @@ class ModelRuntime:
     def network_input(self, frame: RGBDFrame) -> NetworkInput:
         """Preprocess an RGB-D frame with this model's config; typed errors for frames it rejects."""
         try:
-            return preprocess_frame(frame, self._preprocess)
+            return preprocess_frame(frame, self._preprocess, widths=self._widths)
         except TooLittleGeometryError as err:
             message = str(err)
             if "too little geometry" not in message:
@@ -157,7 +185,12 @@ class ModelRuntime:
 
     def _as_network_input(self, frame: object, position: int) -> NetworkInput:
         if isinstance(frame, NetworkInput):
-            return frame
+            # A frame preprocessed with full tables (training code, another model's widths) is fed the
+            # prefixes the graph reads: the rows ascend by distance.
+            narrowed = frame.pyramid.narrowed(self._widths) if isinstance(frame.pyramid, Pyramid) else None
+            if narrowed is None or narrowed is frame.pyramid:
+                return frame
+            return dataclasses.replace(frame, pyramid=narrowed)
         if isinstance(frame, RGBDFrame):
             return self.network_input(frame)
         where = "" if position < 0 else f" (item {position})"
@@ -166,7 +199,8 @@ class ModelRuntime:
     def embed(self, frame: Frame) -> Embedding:
         """One frame -> Embedding(descriptor [D], centres [M x C], centre_xyz [M x 3]), float32.
 
-        frame: an RGBDFrame (preprocessed with preprocess_config) or a NetworkInput made with it.
+        frame: an RGBDFrame (preprocessed with preprocess_config and table_widths) or a NetworkInput made
+            with that config (its kNN tables as wide as table_widths or wider).
         Raises RuntimeInputError subclasses for input the model cannot take.
         """
         return self._run_encoder([self._as_network_input(frame, -1)])[0]

@@ -57,3 +57,43 @@ def test_bad_input() -> None:
         knn_table(pts, pts[:, :2], 3)
     with pytest.raises(GeometryError):
         knn_table(pts, pts, 3, query_indices=np.arange(9))
+
+
+def _tied_cloud(n: int, seed: int) -> np.ndarray:
+    """Points on an integer grid with a third repeated: exact distance ties everywhere."""
+    rng = np.random.default_rng(seed)
+    grid = rng.integers(0, 12, size=(n - n // 3, 3)).astype(np.float64) * [0.05, 0.05, 0.02]
+    return np.concatenate([grid, grid[: n // 3]])
+
+
+# (800, 3000) is the tree path, (800, 800) the dense path; grids and random clouds, with and without
+# query_indices, compiled kernels and numpy alike.
+@pytest.mark.parametrize(("m", "n"), [(800, 3000), (800, 800), (300, 800)])
+@pytest.mark.parametrize("tied", [False, True])
+@pytest.mark.parametrize("own", [False, True])
+def test_prefix_of_is_the_full_tables_first_columns(m: int, n: int, tied: bool, own: bool) -> None:
+    from model.geometry import fastgeom
+
+    rng = np.random.default_rng(m + n)
+    reference = _tied_cloud(n, n) if tied else rng.normal(size=(n, 3)) * [1.0, 1.0, 0.1]
+    query_idx = rng.choice(n, size=m, replace=False)
+    indices = query_idx if own else None
+    # The compiled and numpy tables may order exactly equidistant neighbours differently; each path's
+    # narrow table is its own full table's prefix.
+    for numpy_only in (False, True):
+        with fastgeom.numpy_only() if numpy_only else _nothing():
+            full = knn_table(reference[query_idx], reference, 98, query_indices=indices)
+            narrow = knn_table(reference[query_idx], reference, 16, query_indices=indices, prefix_of=98)
+            same = knn_table(reference[query_idx], reference, 98, indices, prefix_of=98)
+        assert narrow.shape == (m, 16) and narrow.flags.c_contiguous
+        assert np.array_equal(narrow, full[:, :16]) and np.array_equal(same, full)
+    with pytest.raises(GeometryError, match="prefix_of"):
+        knn_table(reference[query_idx], reference, 16, indices, prefix_of=8)
+
+
+class _nothing:
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, *exc: object) -> None:
+        return None

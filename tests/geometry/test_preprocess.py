@@ -224,3 +224,36 @@ def test_real_tum_frame(shared_data: Path) -> None:
     assert 0.05 < ni.rgb.mean() < 0.95
     assert [e.shape for e in ni.edges] == [(800, 98), (300, 50), (100, 20), (40, 10), (20, 10)]
     assert np.array_equal(preprocess_frame(frame).points, ni.points)
+
+
+def test_served_tables_are_prefixes_on_real_frames(shared_data: Path) -> None:
+    # The served cpu model reads narrowed kNN tables; on real sensor frames they must be exactly the
+    # first columns of the tables it was trained on.
+    from itertools import islice
+
+    from model.data.sources import open_source
+    from model.variants import get_variant
+
+    cfg = get_variant("cpu")
+    widths = cfg.encoder.table_widths(cfg.preprocess.pyramid)
+    sequences = [
+        ("tum", shared_data / "tum" / "rgbd_dataset_freiburg1_rpy"),
+        ("tum", shared_data / "tum" / "rgbd_dataset_freiburg3_cabinet_keyframes"),
+        ("7scenes", shared_data / "7scenes_layout" / "3dmatch_lounge"),
+    ]
+    checked = 0
+    for kind, path in sequences:
+        if not path.is_dir():
+            continue
+        for frame in islice(iter(open_source(kind, path)), 0, 60, 12):
+            full = preprocess_frame(frame, cfg.preprocess)
+            narrow = preprocess_frame(frame, cfg.preprocess, widths=widths)
+            assert np.array_equal(full.points, narrow.points)
+            assert full.pyramid.narrowed(widths).edges[0].shape == narrow.edges[0].shape == (800, 16)
+            for a, b in zip(full.pyramid.narrowed(widths).edges, narrow.edges, strict=True):
+                assert np.array_equal(a, b)
+            for a, b in zip(full.pyramid.narrowed(widths).self_edges, narrow.self_edges, strict=True):
+                assert np.array_equal(a, b)
+            checked += 1
+    if not checked:
+        pytest.skip(f"no TUM or 7-Scenes sequences under {shared_data}")

@@ -7,7 +7,7 @@ import pytest
 
 from model.geometry.errors import GeometryError
 from model.geometry.knn import knn_table
-from model.geometry.pyramid import PyramidConfig, build_pyramid
+from model.geometry.pyramid import PyramidConfig, TableWidths, build_pyramid
 from model.geometry.sampling import farthest_point_sampling
 
 # Spec section 2: level sizes and (edges[s], self_edges[s]) shapes.
@@ -97,3 +97,34 @@ def test_config_validation() -> None:
         np.random.default_rng(1).normal(size=(50, 3)), PyramidConfig(sizes=(20, 8), knn=(6, 4))
     )
     assert small.sizes() == (50, 20, 8) and small.edges[1].shape == (8, 4)
+
+
+def test_narrow_tables_are_the_full_tables_prefixes(cloud: np.ndarray) -> None:
+    widths = TableWidths(edges=(16, 50, 20, 10, 10), self_edges=(16, 16, 20, 10, 10))
+    repeated = np.concatenate([np.round(cloud[:1000], 2)] * 3)  # repeats and exact distance ties
+    for pts in (cloud, repeated):
+        full, narrow = build_pyramid(pts), build_pyramid(pts, widths=widths)
+        assert narrow.sizes() == full.sizes()
+        for a, b in zip((*full.levels, *full.absolute), (*narrow.levels, *narrow.absolute), strict=True):
+            assert np.array_equal(a, b)
+        for s in range(5):
+            assert narrow.edges[s].shape == (full.sizes()[s + 1], widths.edges[s])
+            assert np.array_equal(narrow.edges[s], full.edges[s][:, : widths.edges[s]])
+            assert np.array_equal(narrow.self_edges[s], full.self_edges[s][:, : widths.self_edges[s]])
+            assert not narrow.edges[s].flags.writeable and not narrow.self_edges[s].flags.writeable
+        cut = full.narrowed(widths)
+        assert all(np.array_equal(a, b) for a, b in zip(cut.edges, narrow.edges, strict=True))
+        assert all(np.array_equal(a, b) for a, b in zip(cut.self_edges, narrow.self_edges, strict=True))
+        assert narrow.narrowed(widths) is narrow and full.narrowed(TableWidths.full(PyramidConfig())) is full
+
+
+def test_table_widths_validation(cloud: np.ndarray) -> None:
+    cfg = PyramidConfig()
+    assert TableWidths.full(cfg) == TableWidths(edges=cfg.knn, self_edges=cfg.knn)
+    for bad in (
+        TableWidths(edges=(99, 50, 20, 10, 10), self_edges=cfg.knn),  # wider than K_0
+        TableWidths(edges=(0, 50, 20, 10, 10), self_edges=cfg.knn),
+        TableWidths(edges=(16, 50, 20, 10), self_edges=cfg.knn),  # a level short
+    ):
+        with pytest.raises(GeometryError, match="widths"):
+            build_pyramid(cloud, widths=bad)

@@ -33,6 +33,11 @@ def test_properties_come_from_the_sidecar(runtime: ModelRuntime) -> None:
         cfg.reranker.centre_dim,
     )
     assert runtime.model_name == "test" and runtime.trained is False
+    # The graph takes the kNN tables as wide as the encoder reads them, and the runtime builds those.
+    widths = cfg.encoder.table_widths(cfg.preprocess.pyramid)
+    assert runtime.table_widths == widths and widths.edges[0] < cfg.preprocess.pyramid.knn[0]
+    shapes = {spec["name"]: spec["shape"] for spec in runtime.sidecar["inputs"]}
+    assert shapes["edges_0"][2] == widths.edges[0] and shapes["self_edges_1"][2] == widths.self_edges[1]
     sidecar = runtime.sidecar
     assert sidecar["fingerprint"] == runtime.fingerprint and len(runtime.fingerprint) == 64
     sidecar["fingerprint"] = "changed"  # a copy: the runtime's own stays
@@ -46,8 +51,11 @@ def test_embed_a_frame_its_network_input_and_a_batch_alike(runtime: ModelRuntime
     assert emb.centre_xyz.shape == (100, 3)
     assert all(a.dtype == np.float32 and a.flags.c_contiguous for a in emb)
     assert abs(float(np.linalg.norm(emb.descriptor)) - 1.0) < 1e-5
+    # Full-width tables (what training builds) give the same embedding as the runtime's narrow ones.
     net_input = preprocess_frame(frames[0], runtime.preprocess_config)
+    assert net_input.edges[0].shape[1] > runtime.table_widths.edges[0]
     np.testing.assert_array_equal(runtime.embed(net_input).centres, emb.centres)
+    np.testing.assert_array_equal(runtime.embed(net_input).descriptor, emb.descriptor)
     # centre_xyz are points of the frame's own input cloud.
     xyz = net_input.points[:, :3]
     assert np.isin(emb.centre_xyz.view("V12"), xyz.view("V12")).all()
