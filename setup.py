@@ -6,19 +6,20 @@ import sys
 
 from setuptools import Extension, setup
 
-# Bit-exact distances: no silent FMA contraction (see model/geometry/_fastgeom.c). MSVC does not
-# contract under its default /fp:precise.
+# Bit-exact arithmetic: no silent FMA contraction (see model/geometry/_fastgeom.c and _fastcloud.c).
+# MSVC does not contract under its default /fp:precise.
 _FLAGS = [] if sys.platform == "win32" else ["-O2", "-std=c99", "-ffp-contract=off"]
 
 setup(
     ext_modules=[
         Extension(
-            "model.geometry._fastgeom",
-            sources=["model/geometry/_fastgeom.c"],
+            f"model.geometry.{name}",
+            sources=[f"model/geometry/{name}.c"],
             extra_compile_args=_FLAGS,
-            # The package works without it (numpy fallback), so a machine without a C compiler can
+            # The package works without them (numpy fallback), so a machine without a C compiler can
             # still install placerec.
             optional=True,
         )
+        for name in ("_fastgeom", "_fastcloud")
     ]
 )

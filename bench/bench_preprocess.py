@@ -15,7 +15,7 @@ on the helper, the pyramid on the calling thread); its CPU time is the calling t
 "served widths" rows build the kNN tables only as wide as the shipped cpu model reads them
 (EncoderConfig.table_widths: 16 of the 98 level-0 neighbours), as the service does.
 
-When the compiled kernels (model/geometry/_fastgeom.c) are built, every stage is timed twice in the
+When the compiled kernels (model/geometry/_fastgeom.c, _fastcloud.c) are built, every stage is timed twice in the
 same run, with them and with the numpy path (fastgeom.numpy_only()), and the two outputs are compared.
 """
 
@@ -227,6 +227,10 @@ def main(argv: list[str] | None = None) -> None:
     fastgeom = _fastgeom_module()
     compiled = fastgeom is not None and fastgeom.enabled()
     print(f"compiled kernels (model.geometry._fastgeom): {'yes' if compiled else 'no, numpy only'}")
+    if compiled and hasattr(fastgeom, "cloud_enabled"):
+        print(
+            f"compiled back-projection (model.geometry._fastcloud): {'yes' if fastgeom.cloud_enabled() else 'no'}"
+        )
     print(f"{repeats} repeats, 1 thread: median wall ms (min wall), median thread CPU ms")
     for name, fn in stages.items():
         median, fastest, cpu = timings_ms(fn, repeats)

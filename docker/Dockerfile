@@ -5,8 +5,9 @@
 # there (or set PLACEREC_MODEL_DIR) to serve a different one.
 
 FROM python:3.11-slim AS build
-# A C compiler in the build stage only: setup.py builds the optional model.geometry._fastgeom kernels
-# (FPS, kNN), which the final stage then carries as a compiled module without the compiler.
+# A C compiler in the build stage only: setup.py builds the optional model.geometry._fastgeom and
+# _fastcloud kernels (FPS, kNN, normals, back-projection), which the final stage then carries as
+# compiled modules without the compiler.
 RUN apt-get update \
     && apt-get install -y --no-install-recommends gcc libc6-dev \
     && rm -rf /var/lib/apt/lists/*

@@ -1,9 +1,10 @@
-"""The compiled FPS, kNN and PCA-normal kernels (model/geometry/_fastgeom.c) and the switch back to numpy.
+"""The compiled kernels (model/geometry/_fastgeom.c, _fastcloud.c) and the switch back to numpy.
 
-sampling.py, knn.py and normals.py call these when the extension was built and fall back to their own
-numpy code when it was not (a machine without a C compiler installs placerec all the same; the
-extension is an optional build). Both paths give the same pyramids: see _fastgeom.c for how the FPS
-distances reproduce numpy's arithmetic, and tests/geometry/test_fastgeom.py.
+sampling.py, knn.py and normals.py (FPS, kNN, PCA normals: _fastgeom) and rgbd.py (back-projection:
+_fastcloud) call these when the extensions were built and fall back to their
+own numpy code when they were not (a machine without a C compiler installs placerec all the same; the
+extensions are optional builds). Both paths give the same network inputs: see the C files for how
+their arithmetic reproduces numpy's, and tests/geometry/test_fastgeom.py.
 """
 
 from __future__ import annotations
@@ -18,23 +19,29 @@ import numpy as np
 _log = logging.getLogger(__name__)
 
 
-def _load() -> ModuleType | None:
-    """The extension module, or None (logged once at debug level) when it is not importable."""
+def _load(name: str) -> ModuleType | None:
+    """The extension module model.geometry.<name>, or None (logged at debug level) when not importable."""
     try:
-        from model.geometry import _fastgeom
+        module = __import__(f"model.geometry.{name}", fromlist=[name])
     except ImportError as err:
-        _log.debug("model.geometry._fastgeom not importable (%s): using the numpy FPS and kNN", err)
+        _log.debug("model.geometry.%s not importable (%s): using the numpy code", name, err)
         return None
-    return _fastgeom
+    return module
 
 
-_EXTENSION = _load()
+_EXTENSION = _load("_fastgeom")
+_CLOUD = _load("_fastcloud")
 _numpy_only = False
 
 
 def enabled() -> bool:
-    """True when the compiled kernels are used (built, and not switched off by numpy_only())."""
+    """True when the compiled FPS, kNN and normal kernels are used (built, and not switched off)."""
     return _EXTENSION is not None and not _numpy_only
+
+
+def cloud_enabled() -> bool:
+    """True when the compiled back-projection kernel is used (built, and not switched off)."""
+    return _CLOUD is not None and not _numpy_only
 
 
 @contextmanager
@@ -110,6 +117,43 @@ def normals(
         cov,
     )
     return out, unstable.astype(bool), cov
+
+
+def backproject(
+    depth: np.ndarray,
+    stride: int,
+    scale: np.float32,
+    ray_u: np.ndarray,
+    ray_v: np.ndarray,
+    bounds: tuple[np.float32, np.float32],
+    colour: np.ndarray | None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """rgbd.depth_to_points's kept points of depth [H x W] uint16 at every stride-th pixel, with
+    z = raw / scale in bounds (lo, hi] (float32, lo >= 0), rays ray_u [W] and ray_v [H] float32, and
+    colour [H x W x C>=3] uint8 of the same size (or None): (xyz [n x 3] float32, pixels [n x 2] int32
+    (u, v), rgb [n x 3] float32 or None). Requires cloud_enabled().
+    """
+    height, width = depth.shape
+    cap = -(-height // stride) * -(-width // stride)
+    xyz = np.empty((cap, 3), dtype=np.float32)
+    pixels = np.empty((cap, 2), dtype=np.int32)
+    rgb = None if colour is None else np.empty((cap, 3), dtype=np.float32)
+    n = _CLOUD.backproject(
+        np.ascontiguousarray(depth),
+        width,
+        stride,
+        float(scale),
+        np.ascontiguousarray(ray_u, dtype=np.float32),
+        np.ascontiguousarray(ray_v, dtype=np.float32),
+        float(bounds[0]),
+        float(bounds[1]),
+        None if colour is None else np.ascontiguousarray(colour),
+        0 if colour is None else colour.shape[2],
+        xyz,
+        pixels,
+        rgb,
+    )
+    return xyz[:n].copy(), pixels[:n].copy(), None if rgb is None else rgb[:n].copy()
 
 
 # Two squared distances closer than this (times 1 + 2|q|^2 + 2d, the magnitude the numpy expanded form

@@ -7,6 +7,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from model.geometry import fastgeom
 from model.geometry.errors import GeometryError
 from model.geometry.frame import Intrinsics
 
@@ -98,6 +99,9 @@ def depth_to_points(
     if depth.ndim != 2:
         raise GeometryError(f"depth must be a 2-D image, got shape {depth.shape}")
     height, width = depth.shape
+    compiled = _compiled_points(depth, depth_scale, intrinsics, color, min_range, max_range, stride)
+    if compiled is not None:
+        return compiled
     # Subsample the raw image before converting it: every later step is per pixel, so this is the same
     # result for stride^2 times less work.
     metres = depth_to_metres(depth[::stride, ::stride] if stride > 1 else depth, depth_scale)
@@ -117,4 +121,48 @@ def depth_to_points(
         rgb = np.zeros_like(xyz)
     else:
         rgb = sample_colour(color, pixels, (height, width))
+    return CameraPoints(xyz=xyz, rgb=rgb, pixels=pixels)
+
+
+def _compiled_points(
+    depth: np.ndarray,
+    depth_scale: float,
+    intrinsics: Intrinsics,
+    color: np.ndarray | None,
+    min_range: float,
+    max_range: float,
+    stride: int,
+) -> CameraPoints | None:
+    """depth_to_points by the compiled kernel for what it reproduces exactly (uint16 depth, a range
+    starting at >= 0, colour absent or uint8 of the depth's size), else None for the numpy code."""
+    if not (
+        fastgeom.cloud_enabled()
+        and depth.dtype == np.uint16
+        and isinstance(stride, int)
+        and stride >= 1
+        and min_range >= 0
+        and np.isfinite(depth_scale)
+        and depth_scale > 0
+    ):
+        return None
+    height, width = depth.shape
+    same_colour = (
+        color is not None
+        and color.dtype == np.uint8
+        and color.ndim == 3
+        and color.shape[:2] == (height, width)
+        and color.shape[2] >= 3
+    )
+    ray_x, ray_y = _normalised_rays(height, width, intrinsics)
+    xyz, pixels, rgb = fastgeom.backproject(
+        depth,
+        stride,
+        np.float32(depth_scale),
+        ray_x[0],
+        ray_y[:, 0],
+        (np.float32(min_range), np.float32(max_range)),
+        color if same_colour else None,
+    )
+    if rgb is None:
+        rgb = np.zeros_like(xyz) if color is None else sample_colour(color, pixels, (height, width))
     return CameraPoints(xyz=xyz, rgb=rgb, pixels=pixels)

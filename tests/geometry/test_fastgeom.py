@@ -42,10 +42,10 @@ def _brute_knn(query: np.ndarray, reference: np.ndarray, k: int, skip: np.ndarra
 
 
 def test_numpy_only_switches_off_and_restores() -> None:
-    before = fastgeom.enabled()
+    before = fastgeom.enabled(), fastgeom.cloud_enabled()
     with fastgeom.numpy_only():
-        assert not fastgeom.enabled()
-    assert fastgeom.enabled() == before
+        assert not fastgeom.enabled() and not fastgeom.cloud_enabled()
+    assert (fastgeom.enabled(), fastgeom.cloud_enabled()) == before
 
 
 _CAN_BUILD = (shutil.which("gcc") or shutil.which("cc")) is not None and (
@@ -57,6 +57,7 @@ _CAN_BUILD = (shutil.which("gcc") or shutil.which("cc")) is not None and (
 def test_the_extension_is_built_where_it_can_be() -> None:
     # `pip install -e .` builds it as an optional extension: a failed build would silently fall back.
     assert fastgeom.enabled(), "model.geometry._fastgeom did not build (see the pip install log)"
+    assert fastgeom.cloud_enabled(), "model.geometry._fastcloud did not build (see the pip install log)"
 
 
 @compiled
@@ -151,3 +152,54 @@ def test_compiled_normals_equal_numpy_on_lines_planes_and_another_viewpoint() ->
         assert (facing >= -1e-9).all()
     _, unstable, _ = fastgeom.normals(xyz, xyz[:200], np.tile(np.arange(200), (200, 1))[:, :12], np.zeros(3))
     assert unstable.all()  # collinear neighbourhoods are left to eigh
+
+
+cloud_compiled = pytest.mark.skipif(
+    not fastgeom.cloud_enabled(), reason="model.geometry._fastcloud is not built"
+)
+
+
+def _depth_and_colour(seed: int, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """uint16 depth with holes, the 65535 sentinel and values outside the range; a uint8 colour image."""
+    rng = np.random.default_rng(seed)
+    depth = rng.integers(0, 40_000, size=(height, width)).astype(np.uint16)
+    depth[rng.random((height, width)) < 0.1] = 0
+    depth[rng.random((height, width)) < 0.05] = 65535
+    colour = rng.integers(0, 256, size=(height, width, 3)).astype(np.uint8)
+    return depth, colour
+
+
+@cloud_compiled
+@pytest.mark.parametrize("stride", [1, 2, 3, 7])
+@pytest.mark.parametrize(("height", "width"), [(48, 64), (37, 50)])
+def test_backprojection_equals_numpy(stride: int, height: int, width: int) -> None:
+    from model.geometry.frame import Intrinsics
+    from model.geometry.rgbd import depth_to_points
+
+    depth, colour = _depth_and_colour(stride + height, height, width)
+    k = Intrinsics(fx=41.3, fy=40.9, cx=31.7, cy=23.2)
+    rgba = np.concatenate([colour, np.full((height, width, 1), 7, np.uint8)], axis=2)
+    half = colour[::2, ::2].copy()  # another resolution: the numpy sampling, after compiled points
+    for image in (colour, rgba, half, None, colour.astype(np.uint16) * 257):
+        for scale, lo, hi in ((5000.0, 0.1, 6.0), (1000.0, 0.0, 8.0), (4.9, 0.3, 1e4)):
+            got = depth_to_points(depth, scale, k, image, min_range=lo, max_range=hi, stride=stride)
+            with fastgeom.numpy_only():
+                want = depth_to_points(depth, scale, k, image, min_range=lo, max_range=hi, stride=stride)
+            assert got.xyz.shape[0] > 0
+            for a, b in ((got.xyz, want.xyz), (got.rgb, want.rgb), (got.pixels, want.pixels)):
+                assert a.dtype == b.dtype and a.flags.c_contiguous
+                np.testing.assert_array_equal(a, b)
+
+
+@cloud_compiled
+def test_backprojection_of_an_empty_view_and_non_uint16_depth() -> None:
+    from model.geometry.frame import Intrinsics
+    from model.geometry.rgbd import depth_to_points
+
+    k = Intrinsics(fx=50.0, fy=50.0, cx=16.0, cy=12.0)
+    empty = depth_to_points(np.zeros((24, 32), np.uint16), 1000.0, k, None, min_range=0.1, max_range=6.0)
+    assert empty.xyz.shape == (0, 3) and empty.pixels.shape == (0, 2) and empty.rgb.shape == (0, 3)
+    metres = np.full((24, 32), 2.0, np.float32)
+    metres[3, 4] = np.nan
+    floats = depth_to_points(metres, 1.0, k, None, min_range=0.1, max_range=6.0)  # the numpy path
+    assert floats.xyz.shape == (24 * 32 - 1, 3)
