@@ -1,6 +1,7 @@
 """ONNX Runtime latency of the encoder graph (encoder + SCC) per frame, through service.runtime.
 
     python bench/bench_encoder_onnx.py [--variants paper cpu] [--threads 1 2] [--repeats 20] [--models DIR]
+    python bench/bench_encoder_onnx.py --variants cpu --session-options [--rounds 6]
 
 For each variant: exports a randomly initialised model folder (model.export.export_model_dir; reused
 from --models DIR when it holds one), then times ModelRuntime.embed on the first TUM fr1/xyz frame's
@@ -9,12 +10,18 @@ threads (spinning off, as served). Prints the median and min milliseconds, and f
 Runtime profile: kernel time by operator type and by encoder stage (the module prefix of the node
 names), as milliseconds per frame. Other processes on the machine skew the numbers: the load average
 is printed with them.
+
+--session-options times the served session settings against alternatives (2 intra-op threads, 2 inter-op
+threads in parallel mode, the batch axis fixed to 1, denormals as zero, no CPU memory arena), one
+ONNX Runtime session each, in interleaved rounds so that they share the machine's ups and downs; it
+prints the median of the per-round medians and each round's.
 """
 
 from __future__ import annotations
 
 import argparse
 import collections
+import dataclasses
 import json
 import os
 import statistics
@@ -86,6 +93,54 @@ def profile(path: Path, feed: dict, runs: int) -> tuple[collections.Counter, col
     return by_op, by_stage, total
 
 
+def _session_variants(path: Path) -> dict[str, ort.InferenceSession]:
+    """The served SessionOptions (1 thread, sequential, no spinning) and one-change alternatives."""
+
+    def make(change: str) -> ort.InferenceSession:
+        threads = 2 if change == "2 intra-op threads" else 1
+        options = session_options(RuntimeConfig(intra_op_threads=threads))
+        if change == "2 inter-op threads, parallel":
+            options.execution_mode = ort.ExecutionMode.ORT_PARALLEL
+            options.inter_op_num_threads = 2
+        elif change == "batch fixed to 1":
+            options.add_free_dimension_override_by_name("batch", 1)
+        elif change == "denormals as zero":
+            options.add_session_config_entry("session.set_denormal_as_zero", "1")
+        elif change == "no CPU memory arena":
+            options.enable_cpu_mem_arena = False
+        return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+
+    changes = (
+        "served",
+        "2 intra-op threads",
+        "2 inter-op threads, parallel",
+        "batch fixed to 1",
+        "denormals as zero",
+        "no CPU memory arena",
+    )
+    return {change: make(change) for change in changes}
+
+
+def compare_sessions(path: Path, feed: dict, rounds: int, repeats: int) -> None:
+    """Print the median ms of each session variant: per round the median of `repeats` runs."""
+    sessions = _session_variants(path)
+    inputs = {i.name: feed[i.name] for i in sessions["served"].get_inputs()}
+    for session in sessions.values():
+        session.run(None, inputs)  # warm-up
+    medians: dict[str, list[float]] = {name: [] for name in sessions}
+    for _ in range(rounds):
+        for name, session in sessions.items():
+            times = []
+            for _ in range(repeats):
+                start = time.perf_counter()
+                session.run(None, inputs)
+                times.append((time.perf_counter() - start) * 1e3)
+            medians[name].append(statistics.median(times))
+    for name, values in medians.items():
+        rounds_text = " ".join(f"{v:.1f}" for v in values)
+        print(f"  {name:<30} median {statistics.median(values):6.2f} ms   rounds: {rounds_text}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--variants", nargs="+", default=["paper", "cpu"])
@@ -94,10 +149,11 @@ def main() -> None:
     parser.add_argument("--profile-runs", type=int, default=10)
     parser.add_argument("--top", type=int, default=8)
     parser.add_argument("--models", type=Path, default=None, help="Folder to keep the exported models in.")
+    parser.add_argument("--session-options", action="store_true", help="Compare session settings instead.")
+    parser.add_argument("--rounds", type=int, default=6, help="Interleaved rounds of --session-options.")
     args = parser.parse_args()
 
     frame, source = load_input()
-    feed = collate_arrays([frame])
     with tempfile.TemporaryDirectory() as tmp:
         root = args.models or Path(tmp)
         print(
@@ -106,6 +162,13 @@ def main() -> None:
         )
         for variant in args.variants:
             folder = model_folder(variant, root)
+            # The graph reads the kNN prefixes its encoder uses (ModelRuntime.table_widths).
+            widths = ModelRuntime.from_dir(folder).table_widths
+            feed = collate_arrays([dataclasses.replace(frame, pyramid=frame.pyramid.narrowed(widths))])
+            if args.session_options:
+                print(f"{variant}: session settings, {args.rounds} interleaved rounds of {args.repeats} runs")
+                compare_sessions(folder / "encoder.onnx", feed, args.rounds, args.repeats)
+                continue
             for threads in args.threads:
                 runtime = ModelRuntime.from_dir(folder, RuntimeConfig(intra_op_threads=threads))
                 times = time_embed(runtime, frame, args.repeats)
