@@ -1,6 +1,6 @@
 """RankingConfig: which score orders the reranked candidates (spec 11.6), shared by eval and serving.
 
-    cfg = RankingConfig(mode="fused")                        # part of a ModelConfig (and its sidecars)
+    cfg = RankingConfig(mode="fused")                        # written into the reranker's sidecar
     scores = final_scores(global_cos, local, cfg)            # [N] or [Q x N], higher is better
 
 "local" (default) ranks by the reranker's score r_s alone, as the authors' evaluation does. "fused" ranks

@@ -100,8 +100,26 @@ def depth_to_points(
         raise GeometryError(f"depth must be a 2-D image, got shape {depth.shape}")
     height, width = depth.shape
     compiled = _compiled_points(depth, depth_scale, intrinsics, color, min_range, max_range, stride)
-    if compiled is not None:
-        return compiled
+    if compiled is None:
+        xyz, pixels = _numpy_points(depth, depth_scale, intrinsics, min_range, max_range, stride)
+        rgb = None
+    else:
+        xyz, pixels, rgb = compiled
+    if rgb is None:
+        rgb = np.zeros_like(xyz) if color is None else sample_colour(color, pixels, (height, width))
+    return CameraPoints(xyz=xyz, rgb=rgb, pixels=pixels)
+
+
+def _numpy_points(
+    depth: np.ndarray,
+    depth_scale: float,
+    intrinsics: Intrinsics,
+    min_range: float,
+    max_range: float,
+    stride: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """depth_to_points's xyz [N x 3] float32 and pixels [N x 2] int32, in numpy."""
+    height, width = depth.shape
     # Subsample the raw image before converting it: every later step is per pixel, so this is the same
     # result for stride^2 times less work.
     metres = depth_to_metres(depth[::stride, ::stride] if stride > 1 else depth, depth_scale)
@@ -117,11 +135,7 @@ def depth_to_points(
     np.multiply(ray_v[vs], z, out=xyz[:, 1])
     xyz[:, 2] = z
     pixels = np.stack([us * stride, vs * stride], axis=1).astype(np.int32)
-    if color is None:
-        rgb = np.zeros_like(xyz)
-    else:
-        rgb = sample_colour(color, pixels, (height, width))
-    return CameraPoints(xyz=xyz, rgb=rgb, pixels=pixels)
+    return xyz, pixels
 
 
 def _compiled_points(
@@ -132,9 +146,10 @@ def _compiled_points(
     min_range: float,
     max_range: float,
     stride: int,
-) -> CameraPoints | None:
-    """depth_to_points by the compiled kernel for what it reproduces exactly (uint16 depth, a range
-    starting at >= 0, colour absent or uint8 of the depth's size), else None for the numpy code."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None] | None:
+    """(xyz, pixels, rgb) by the compiled kernel for what it reproduces exactly (uint16 depth, a range
+    starting at >= 0), rgb None unless the colour is uint8 of the depth's size (depth_to_points samples
+    any other); None when the kernel does not apply and numpy computes the points."""
     if not (
         fastgeom.cloud_enabled()
         and depth.dtype == np.uint16
@@ -154,7 +169,7 @@ def _compiled_points(
         and color.shape[2] >= 3
     )
     ray_x, ray_y = _normalised_rays(height, width, intrinsics)
-    xyz, pixels, rgb = fastgeom.backproject(
+    return fastgeom.backproject(
         depth,
         stride,
         np.float32(depth_scale),
@@ -163,6 +178,3 @@ def _compiled_points(
         (np.float32(min_range), np.float32(max_range)),
         color if same_colour else None,
     )
-    if rgb is None:
-        rgb = np.zeros_like(xyz) if color is None else sample_colour(color, pixels, (height, width))
-    return CameraPoints(xyz=xyz, rgb=rgb, pixels=pixels)
