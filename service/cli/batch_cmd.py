@@ -9,7 +9,9 @@ answers come back). The output is JSON lines, one per query in input order:
 
     {"index": 0, "frame_id": "depth/1305031102.160407.png", "known_pose": [...16] | null,
      "status": "LOCALIZED", "matches": [{"frame_id", "score", "global_score", "pose"}], "pose": [...] | null,
-     "pose_confidence", "inliers", "pose_candidate", "map_version", "timing_ms": {...}}
+     "pose_confidence", "inliers", "pose_candidate", "reasons": [...], "map_version", "timing_ms": {...},
+     "evidence": {"method", "candidate", "candidates_verified", "matches", "inliers", "inlier_ratio",
+                  "icp_fitness", "icp_rmse", "agreeing", "note"} | null}
     {"index": 1, "frame_id": "...", "known_pose": ..., "error": {"code": "INVALID_ARGUMENT", "message", "field"}}
 
 (``known_pose`` is the input's own pose of the query, where it has one, for scoring; it is never sent.)

@@ -5,9 +5,10 @@
     placerec localize --map office --store ./placerec-store --frame-file query.json
     placerec localize --map office --url ... --source tum data/fr1_rpy --index 120
 
-Prints the status (LOCALIZED / NOT_LOCALIZED), the best matches with their scores and the estimated
-pose; ``--json`` prints the REST response body. Exit codes: 0 answered (either status); 2 bad
-arguments or invalid query (the field is named); 3 the server or store could not be used.
+Prints the status (LOCALIZED / NOT_LOCALIZED), the best matches with their scores, the estimated
+pose and, on one line, the evidence it rests on (method, candidate, inliers/matches, ICP fitness);
+``--json`` prints the REST response body. Exit codes: 0 answered (either status); 2 bad arguments or
+invalid query (the field is named); 3 the server or store could not be used.
 """
 
 from __future__ import annotations
@@ -131,4 +132,17 @@ def localize(
             )
             for row in rows:
                 typer.echo("    " + " ".join(f"{v: .4f}" for v in row))
+        if result.get("evidence") is not None:
+            typer.echo("  " + evidence_line(result["evidence"]))
     raise typer.Exit(EXIT_OK)
+
+
+def evidence_line(evidence: dict) -> str:
+    """The REST `evidence` object on one line: method, candidate, inliers/matches, ICP fitness (and note)."""
+    fitness = evidence.get("icp_fitness")
+    line = (
+        f"evidence: {evidence['method']}, candidate {evidence.get('candidate') or '-'}, "
+        f"inliers {evidence['inliers']}/{evidence['matches']}, "
+        f"ICP fitness {'-' if fitness is None else f'{fitness:.3f}'}"
+    )
+    return line + (f" ({evidence['note']})" if evidence.get("note") else "")

@@ -1,7 +1,8 @@
 """Recognizer results (`service.results`) -> placerec.v1 messages, and localize responses -> JSON dicts.
 
-The JSON form is the REST response's shape (``status`` as its name, ``pose`` as 16 numbers or null), so a
-batch job's JSON lines read the same whichever transport produced them.
+The JSON form is the REST response's shape (``status`` as its name, ``pose`` as 16 numbers or null,
+``evidence`` an object or null with unset optional fields as null), so a batch job's JSON lines read the
+same whichever transport produced them.
 """
 
 from __future__ import annotations
@@ -9,7 +10,7 @@ from __future__ import annotations
 from typing import Any
 
 from proto.placerec.v1 import placerec_pb2 as pb
-from service.results import FrameMeta, IngestOutcome, LocalizeResult, MapSummary
+from service.results import FrameMeta, IngestOutcome, LocalizeResult, MapSummary, PoseEvidence
 
 _STATUS = {name: pb.LocalizeResponse.Status.Value(name) for name in ("LOCALIZED", "NOT_LOCALIZED")}
 
@@ -57,6 +58,25 @@ def frame_outcome(outcome: IngestOutcome, index: int) -> pb.FrameOutcome:
     )
 
 
+def pose_evidence(evidence: PoseEvidence) -> pb.PoseEvidence:
+    """A PoseEvidence as its message (None candidate / note as empty strings, None ICP figures unset)."""
+    message = pb.PoseEvidence(
+        method=evidence.method,
+        candidate=evidence.candidate or "",
+        candidates_verified=evidence.candidates_verified,
+        matches=evidence.matches,
+        inliers=evidence.inliers,
+        inlier_ratio=evidence.inlier_ratio,
+        agreeing=evidence.agreeing,
+        note=evidence.note or "",
+    )
+    if evidence.icp_fitness is not None:
+        message.icp_fitness = evidence.icp_fitness
+    if evidence.icp_rmse is not None:
+        message.icp_rmse = evidence.icp_rmse
+    return message
+
+
 def localize_response(result: LocalizeResult, request_id: str = "") -> pb.LocalizeResponse:
     """A LocalizeResult as LocalizeResponse, echoing ``request_id``."""
     message = pb.LocalizeResponse(
@@ -76,7 +96,25 @@ def localize_response(result: LocalizeResult, request_id: str = "") -> pb.Locali
         message.pose_confidence = result.pose_confidence
     if result.inliers is not None:
         message.inliers = result.inliers
+    if result.evidence is not None:
+        message.evidence.CopyFrom(pose_evidence(result.evidence))
     return message
+
+
+def pose_evidence_dict(message: pb.PoseEvidence) -> dict[str, Any]:
+    """A PoseEvidence message as the REST `evidence` object (empty strings and unset figures as null)."""
+    return {
+        "method": message.method,
+        "candidate": message.candidate or None,
+        "candidates_verified": message.candidates_verified,
+        "matches": message.matches,
+        "inliers": message.inliers,
+        "inlier_ratio": message.inlier_ratio,
+        "icp_fitness": message.icp_fitness if message.HasField("icp_fitness") else None,
+        "icp_rmse": message.icp_rmse if message.HasField("icp_rmse") else None,
+        "agreeing": message.agreeing,
+        "note": message.note or None,
+    }
 
 
 def localize_response_dict(message: pb.LocalizeResponse) -> dict[str, Any]:
@@ -99,4 +137,5 @@ def localize_response_dict(message: pb.LocalizeResponse) -> dict[str, Any]:
         "reasons": list(message.reasons),
         "map_version": message.map_version,
         "timing_ms": dict(message.timing_ms),
+        "evidence": pose_evidence_dict(message.evidence) if message.HasField("evidence") else None,
     }

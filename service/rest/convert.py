@@ -16,9 +16,10 @@ from service.rest.models import (
     LocalizeOut,
     MapOut,
     MatchOut,
+    PoseEvidenceOut,
 )
 from service.rest.models import FrameOutcome as FrameOutcomeOut
-from service.results import FrameMeta, IngestResult, LocalizeResult, MapSummary
+from service.results import FrameMeta, IngestResult, LocalizeResult, MapSummary, PoseEvidence
 
 
 def b64(value: str | None, field: str) -> bytes | None:
@@ -94,6 +95,22 @@ def frame_out(meta: FrameMeta) -> FrameOut:
     )
 
 
+def evidence_out(evidence: PoseEvidence) -> PoseEvidenceOut:
+    """PoseEvidence -> its response object (an empty candidate or note as null, as over gRPC)."""
+    return PoseEvidenceOut(
+        method=evidence.method,
+        candidate=evidence.candidate or None,
+        candidates_verified=evidence.candidates_verified,
+        matches=evidence.matches,
+        inliers=evidence.inliers,
+        inlier_ratio=evidence.inlier_ratio,
+        icp_fitness=evidence.icp_fitness,
+        icp_rmse=evidence.icp_rmse,
+        agreeing=evidence.agreeing,
+        note=evidence.note or None,
+    )
+
+
 def localize_out(result: LocalizeResult) -> LocalizeOut:
     """LocalizeResult -> response body."""
     return LocalizeOut(
@@ -109,4 +126,5 @@ def localize_out(result: LocalizeResult) -> LocalizeOut:
         reasons=result.reasons,
         map_version=result.map_version,
         timing_ms=result.timing_ms,
+        evidence=None if result.evidence is None else evidence_out(result.evidence),
     )

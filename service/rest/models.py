@@ -161,6 +161,40 @@ class MatchOut(BaseModel):
     pose: Pose16 = Field(description="The matched frame's stored camera->map pose.")
 
 
+class PoseEvidenceOut(BaseModel):
+    """What the pose of an answer (or its refusal) rests on: the geometric verification of the candidates."""
+
+    method: str = Field(
+        description="`keypoints`: the query's RGB-D keypoints matched with the candidates' stored ones, 3D "
+        "RANSAC, then point-to-plane ICP on the stored points; `centres`: geometry only, the query's SCC "
+        "centres matched with the candidate's (maps stored without keypoints, queries without colour)."
+    )
+    candidate: str | None = Field(
+        None, description="Frame id of the candidate the pose came from; null when no candidate verified."
+    )
+    candidates_verified: int = Field(description="Candidates whose matches were counted.")
+    matches: int = Field(description="Putative correspondences between the query and `candidate`.")
+    inliers: int = Field(description="RANSAC inliers among those matches.")
+    inlier_ratio: float = Field(description="inliers / matches, in [0, 1].")
+    icp_fitness: float | None = Field(
+        None,
+        description="Share of query points within the ICP gate of the candidate's points after refinement, "
+        "in [0, 1]; null when ICP did not run.",
+    )
+    icp_rmse: float | None = Field(
+        None,
+        description="Point-to-plane RMS residual of those point pairs, metres; null when ICP did not run.",
+    )
+    agreeing: int = Field(
+        0, description="Verified candidates whose poses agree with the chosen one (itself included)."
+    )
+    note: str | None = Field(
+        None,
+        description="Why the geometry-only method was used, when it was (e.g. `the map has no keypoints`); "
+        "else null.",
+    )
+
+
 class LocalizeOut(BaseModel):
     """The answer to a query (NOT_LOCALIZED is an answer, not an error)."""
 
@@ -174,6 +208,11 @@ class LocalizeOut(BaseModel):
     map_version: int
     timing_ms: dict[str, float] = Field(
         description="Milliseconds per stage: decode, preprocess, embed, search, rerank, fetch (the matches' stored poses and points), pose, total."
+    )
+    evidence: PoseEvidenceOut | None = Field(
+        None,
+        description="The geometric verification the answer rests on (LOCALIZED or NOT_LOCALIZED); null when "
+        "no pose was asked for or the map is empty.",
     )
 
 

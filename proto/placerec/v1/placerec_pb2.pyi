@@ -231,7 +231,7 @@ class Match(_message.Message):
     def __init__(self, frame_id: _Optional[str] = ..., score: _Optional[float] = ..., global_score: _Optional[float] = ..., pose: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class LocalizeResponse(_message.Message):
-    __slots__ = ("status", "matches", "pose", "pose_confidence", "inliers", "map_version", "timing_ms", "request_id", "pose_candidate", "reasons")
+    __slots__ = ("status", "matches", "pose", "pose_confidence", "inliers", "map_version", "timing_ms", "request_id", "pose_candidate", "reasons", "evidence")
     class Status(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
         __slots__ = ()
         STATUS_UNSPECIFIED: _ClassVar[LocalizeResponse.Status]
@@ -257,6 +257,7 @@ class LocalizeResponse(_message.Message):
     REQUEST_ID_FIELD_NUMBER: _ClassVar[int]
     POSE_CANDIDATE_FIELD_NUMBER: _ClassVar[int]
     REASONS_FIELD_NUMBER: _ClassVar[int]
+    EVIDENCE_FIELD_NUMBER: _ClassVar[int]
     status: LocalizeResponse.Status
     matches: _containers.RepeatedCompositeFieldContainer[Match]
     pose: _containers.RepeatedScalarFieldContainer[float]
@@ -267,7 +268,32 @@ class LocalizeResponse(_message.Message):
     request_id: str
     pose_candidate: str
     reasons: _containers.RepeatedScalarFieldContainer[str]
-    def __init__(self, status: _Optional[_Union[LocalizeResponse.Status, str]] = ..., matches: _Optional[_Iterable[_Union[Match, _Mapping]]] = ..., pose: _Optional[_Iterable[float]] = ..., pose_confidence: _Optional[float] = ..., inliers: _Optional[int] = ..., map_version: _Optional[int] = ..., timing_ms: _Optional[_Mapping[str, float]] = ..., request_id: _Optional[str] = ..., pose_candidate: _Optional[str] = ..., reasons: _Optional[_Iterable[str]] = ...) -> None: ...
+    evidence: PoseEvidence
+    def __init__(self, status: _Optional[_Union[LocalizeResponse.Status, str]] = ..., matches: _Optional[_Iterable[_Union[Match, _Mapping]]] = ..., pose: _Optional[_Iterable[float]] = ..., pose_confidence: _Optional[float] = ..., inliers: _Optional[int] = ..., map_version: _Optional[int] = ..., timing_ms: _Optional[_Mapping[str, float]] = ..., request_id: _Optional[str] = ..., pose_candidate: _Optional[str] = ..., reasons: _Optional[_Iterable[str]] = ..., evidence: _Optional[_Union[PoseEvidence, _Mapping]] = ...) -> None: ...
+
+class PoseEvidence(_message.Message):
+    __slots__ = ("method", "candidate", "candidates_verified", "matches", "inliers", "inlier_ratio", "icp_fitness", "icp_rmse", "agreeing", "note")
+    METHOD_FIELD_NUMBER: _ClassVar[int]
+    CANDIDATE_FIELD_NUMBER: _ClassVar[int]
+    CANDIDATES_VERIFIED_FIELD_NUMBER: _ClassVar[int]
+    MATCHES_FIELD_NUMBER: _ClassVar[int]
+    INLIERS_FIELD_NUMBER: _ClassVar[int]
+    INLIER_RATIO_FIELD_NUMBER: _ClassVar[int]
+    ICP_FITNESS_FIELD_NUMBER: _ClassVar[int]
+    ICP_RMSE_FIELD_NUMBER: _ClassVar[int]
+    AGREEING_FIELD_NUMBER: _ClassVar[int]
+    NOTE_FIELD_NUMBER: _ClassVar[int]
+    method: str
+    candidate: str
+    candidates_verified: int
+    matches: int
+    inliers: int
+    inlier_ratio: float
+    icp_fitness: float
+    icp_rmse: float
+    agreeing: int
+    note: str
+    def __init__(self, method: _Optional[str] = ..., candidate: _Optional[str] = ..., candidates_verified: _Optional[int] = ..., matches: _Optional[int] = ..., inliers: _Optional[int] = ..., inlier_ratio: _Optional[float] = ..., icp_fitness: _Optional[float] = ..., icp_rmse: _Optional[float] = ..., agreeing: _Optional[int] = ..., note: _Optional[str] = ...) -> None: ...
 
 class ItemError(_message.Message):
     __slots__ = ("code", "message", "field")
