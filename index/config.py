@@ -61,6 +61,11 @@ class MapConfig:
     The defaults are CSCPR's (256-d global descriptor, 100 SCC centres of 256 channels); tests use tiny
     shapes. `model_fingerprint` is compared with every ingested record (`ModelMismatch`) and with the
     service's model before it serves the map.
+
+    Keypoints (colour keypoints lifted to 3D, for pose verification) are stored only when
+    `keypoint_bytes` > 0: each frame then holds at most `max_keypoints` keypoints with binary descriptors
+    of `keypoint_bytes` bytes (ORB: 32). With `keypoint_bytes` = 0 (the default, and what every map
+    created before keypoints existed reads as) the map has no keypoint columns at all.
     """
 
     model_fingerprint: str
@@ -68,6 +73,10 @@ class MapConfig:
     num_centres: int = 100
     centre_dim: int = 256
     max_points: int = 4096
+    # Descriptor size of the stored keypoints in bytes; 0 = this map stores no keypoints.
+    keypoint_bytes: int = 0
+    # Most keypoints per frame (> 0 when keypoint_bytes > 0).
+    max_keypoints: int = 0
     index: IndexConfig = field(default_factory=IndexConfig)
 
     def __post_init__(self) -> None:
@@ -79,16 +88,34 @@ class MapConfig:
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
         if not isinstance(self.max_points, int) or self.max_points < 0:
             raise ValueError(f"max_points must be an int >= 0, got {self.max_points!r}")
+        for name in ("keypoint_bytes", "max_keypoints"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ValueError(f"{name} must be an int >= 0, got {value!r}")
+        if self.keypoint_bytes > 0 and self.max_keypoints < 1:
+            raise ValueError("a map with keypoint_bytes > 0 needs max_keypoints > 0")
+
+    @property
+    def has_keypoints(self) -> bool:
+        """Whether the map stores keypoints (`keypoint_bytes` > 0)."""
+        return self.keypoint_bytes > 0
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready form (for the manifest and exports)."""
+        """JSON-ready form (for the manifest and exports).
+
+        A map without keypoints leaves the keypoint fields out, so its manifest and exports are
+        exactly what they were before keypoints existed.
+        """
         data = dataclasses.asdict(self)
         data["index"] = self.index.to_dict()
+        if self.keypoint_bytes == 0 and self.max_keypoints == 0:
+            del data["keypoint_bytes"], data["max_keypoints"]
         return data
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> MapConfig:
-        """Inverse of `to_dict`."""
+        """Inverse of `to_dict`; missing fields take their defaults (a manifest written before
+        keypoints existed reads as keypoint_bytes = max_keypoints = 0), unknown keys are ignored."""
         data = dict(data)
         index = IndexConfig.from_dict(data.pop("index", {}))
         names = {f.name for f in dataclasses.fields(cls)}

@@ -3,12 +3,14 @@
 File checksums (`index.checksums`) prove a whole file is as written, but hashing a data file costs its
 full size while a query reads 20 rows of it. So each row also carries four 128-bit digests (SHA-256
 truncated to 16 bytes; SHA-256 because CPUs with the SHA extensions hash it ~2.5x faster than BLAKE2b,
-which matters on the query path: 20 rows of centres are ~1 MB), one per group of columns read together:
+which matters on the query path: 20 rows of centres are ~1 MB), one per group of columns read together
+(a fifth, "keypoints", only in maps created with keypoints: `MapConfig.keypoint_bytes` > 0):
 
   ident       key, frame_id                       read at every open (the id mapping)
   descriptor  key, descriptor                      read when the FAISS index is built or caught up
   centres     key, centres, centre_xyz             read by `fetch_centres` (the query hot path)
   record      key, frame_id, pose, intrinsics, timestamp, fingerprint, points   read by `get_frame`
+  keypoints   key, kp_xyz, kp_desc                 read by `fetch_keypoints` (pose verification)
 
 Each digest starts with its group's domain tag and includes the row's key, so a digest copied from
 another row or group never verifies. Variable-length fields are length-prefixed so concatenations are
@@ -30,7 +32,9 @@ _DOMAIN = {
     "descriptor": b"placerec-desc\x00\x00\x00",
     "centres": b"placerec-centres",
     "record": b"placerec-record\x00",
+    "keypoints": b"placerec-keypts\x00",
 }
+assert all(len(tag) == DIGEST_SIZE for tag in _DOMAIN.values())
 
 
 class _Truncated:
@@ -103,4 +107,13 @@ def record_digest(
     h.update(struct.pack("<ddddii", fx, fy, cx, cy, width, height))
     h.update(struct.pack("<I", points.shape[0]))
     h.update(_le(points, "<f2"))
+    return h.digest()
+
+
+def keypoints_digest(key: int, xyz: np.ndarray, descriptors: np.ndarray) -> bytes:
+    """Digest of one row's keypoints: xyz [K x 3] float32 and descriptors [K x B] uint8."""
+    h = _hasher("keypoints", key)
+    h.update(struct.pack("<II", xyz.shape[0], descriptors.shape[1] if descriptors.ndim == 2 else 0))
+    h.update(_le(xyz, "<f4"))
+    h.update(_le(descriptors, "u1"))
     return h.digest()

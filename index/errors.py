@@ -114,3 +114,17 @@ class InvalidRecord(StoreError, ValueError):
         self.frame_id = frame_id
         self.field = field
         self.reason = reason
+
+
+class KeypointsUnavailable(StoreError):
+    """`fetch_keypoints` on a map created without keypoints (`MapConfig.keypoint_bytes` = 0).
+
+    Not corruption and not bad input: the map simply holds none; re-ingesting it into a map created
+    with keypoints makes keypoint verification possible.
+    """
+
+    def __init__(self, map_name: str) -> None:
+        super().__init__(
+            f"map {map_name!r} was created without keypoints; re-ingest it to verify poses with keypoints"
+        )
+        self.map_name = map_name

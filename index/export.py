@@ -4,7 +4,9 @@ Format (`.plmap`), little-endian:
     magic "PLRC-MAP-EXPORT1" (16 bytes) | u64 header length | header JSON
     | Arrow IPC stream of the records (the full schema, digests included)
     | SHA-256 of everything before (32 bytes)
-The header holds the map config, the source map's name and version and the frame count. The trailing
+The header holds the map config, the source map's name and version and the frame count; the records
+are the map's own schema, so a map with keypoints exports its keypoint columns (and their digests) and
+a map without them exports exactly what it did before keypoints existed. The trailing
 digest covers every byte, so any flipped byte anywhere is detected; the import checks it in a first
 pass before parsing anything, then checks every row's digests while writing the new map. Arrow IPC is a
 standard format: the records stay readable without placerec.
@@ -31,7 +33,7 @@ from index.config import MapConfig
 from index.durability import atomic_file
 from index.errors import CorruptExportError, CorruptMapError
 from index.manifest import Manifest
-from index.schema import arrow_schema, bad_rows
+from index.schema import arrow_schema, bad_rows, digest_groups
 from index.verify import RECORDS_DIR
 
 if TYPE_CHECKING:
@@ -41,7 +43,6 @@ MAGIC = b"PLRC-MAP-EXPORT1"
 FORMAT = 1
 _DIGEST_LEN = 32
 _BATCH_ROWS = 256
-_GROUPS = ("ident", "descriptor", "centres", "record")
 
 
 class _HashingWriter:
@@ -88,7 +89,7 @@ def export_view(view: MapView, path: Path) -> Path:
         with pa.ipc.new_stream(pa.PythonFile(out, mode="w"), schema) as writer:
             for batch in view.dataset.to_batches(batch_size=_BATCH_ROWS):
                 table = pa.Table.from_batches([batch]).cast(schema)
-                for group in _GROUPS:
+                for group in digest_groups(view.config):
                     if bad_rows(table, group, view.config):
                         raise CorruptMapError(
                             view.name, f"{group} digest mismatch while exporting", RECORDS_DIR
@@ -173,7 +174,7 @@ def build_from_export(path: Path, folder: Path, name: str) -> Manifest:
         def batches() -> Iterator[pa.RecordBatch]:
             for batch in reader:
                 table = pa.Table.from_batches([batch])
-                for group in _GROUPS:
+                for group in digest_groups(config):
                     if bad_rows(table, group, config):
                         raise CorruptExportError(name, f"{group} digest mismatch in the records", str(path))
                 fingerprints = set(table.column("model_fingerprint").to_pylist())

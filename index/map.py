@@ -40,8 +40,8 @@ from index.lance_errors import lance_errors
 from index.locks import LockGone, exclusive_lock
 from index.manifest import MANIFEST_NAME, Manifest, VersionEntry, load_manifest, save_manifest
 from index.names import validate_frame_id
-from index.records import FrameRecord, normalize_batch
-from index.schema import CENTRES_COLUMNS, bad_rows, fixed_to_numpy, records_to_table
+from index.records import FrameRecord, Keypoints, normalize_batch
+from index.schema import CENTRES_COLUMNS, bad_rows, digest_groups, fixed_to_numpy, records_to_table
 from index.verify import (
     RECORDS_DIR,
     BackgroundVerifier,
@@ -179,6 +179,16 @@ class Map:
     def fetch_geometry(self, frame_ids: list[str]) -> Geometry:
         """Poses, intrinsics and points of `frame_ids` for pose refinement, in one read."""
         return self._live().fetch_geometry(frame_ids)
+
+    @property
+    def has_keypoints(self) -> bool:
+        """Whether the map stores keypoints (created with `MapConfig.keypoint_bytes` > 0)."""
+        return self.config.keypoint_bytes > 0
+
+    def fetch_keypoints(self, frame_ids: list[str]) -> list[Keypoints]:
+        """Keypoints (xyz [K x 3] float32, descriptors [K x B] uint8) of `frame_ids`, in one read
+        (see `MapView.fetch_keypoints`; `KeypointsUnavailable` on a map created without keypoints)."""
+        return self._live().fetch_keypoints(frame_ids)
 
     def get_frame(self, frame_id: str) -> FrameRecord:
         """The full stored record of one frame."""
@@ -599,13 +609,15 @@ def _centre_rows(view: MapView) -> Iterator[tuple[np.ndarray, np.ndarray, np.nda
 
 
 def _check_all_rows(view: MapView) -> int:
-    """Scan every row of `view` and check all four digests; returns the row count."""
+    """Scan every row of `view` and check all its digests (four, five with keypoints); returns the row
+    count."""
     rows = 0
     keys = []
+    groups = digest_groups(view.config)
     with lance_errors(view.name, "scan the records"):
         for batch in view.dataset.to_batches(batch_size=256):
             table = pa.Table.from_batches([batch])
-            for group in ("ident", "descriptor", "centres", "record"):
+            for group in groups:
                 bad = bad_rows(table, group, view.config)
                 if bad:
                     raise CorruptMapError(

@@ -37,6 +37,33 @@ class Intrinsics:
 
 
 @dataclass(frozen=True, eq=False)
+class Keypoints:
+    """Keypoints of one frame, lifted to 3D with its depth (for verifying a pose by matching them).
+
+      xyz          [K x 3] float32  positions in the camera frame, metres, OpenCV axes
+      descriptors  [K x B] uint8    binary descriptors, B = MapConfig.keypoint_bytes (ORB: 32)
+    Row i of both is keypoint i. K may be 0 (e.g. a frame sent without colour).
+    """
+
+    xyz: np.ndarray
+    descriptors: np.ndarray
+
+    @property
+    def count(self) -> int:
+        """K, the number of keypoints."""
+        return int(np.shape(self.xyz)[0]) if np.ndim(self.xyz) else 0
+
+    @classmethod
+    def empty(cls, descriptor_bytes: int) -> Keypoints:
+        """No keypoints (K = 0), read-only arrays of the right shapes."""
+        xyz = np.zeros((0, 3), dtype=np.float32)
+        desc = np.zeros((0, descriptor_bytes), dtype=np.uint8)
+        xyz.setflags(write=False)
+        desc.setflags(write=False)
+        return cls(xyz, desc)
+
+
+@dataclass(frozen=True, eq=False)
 class FrameRecord:
     """One database frame as stored.
 
@@ -47,6 +74,9 @@ class FrameRecord:
       centre_xyz  [C x 3]  float32  centre coordinates in the camera frame
       points      [P x 9]  float16  xyz, normal, rgb in [0, 1]; P <= MapConfig.max_points
     `timestamp` is the capture time in seconds (any epoch), or None.
+    `keypoints` (see `Keypoints`): a map created with keypoints (`MapConfig.keypoint_bytes` > 0) stores
+    them for every frame (None is stored as K = 0); a map without keypoints refuses non-empty ones,
+    and its records read back with None.
     """
 
     frame_id: str
@@ -58,6 +88,7 @@ class FrameRecord:
     centre_xyz: np.ndarray
     points: np.ndarray
     timestamp: float | None = None
+    keypoints: Keypoints | None = None
 
 
 def _array(record_id: str, name: str, value: object, dtype: type, shape: tuple[int, ...]) -> np.ndarray:
@@ -115,11 +146,64 @@ def _check_intrinsics(record_id: str, k: object) -> Intrinsics:
     return Intrinsics(float(k.fx), float(k.fy), float(k.cx), float(k.cy), int(k.width), int(k.height))
 
 
+def _keypoint_count(record_id: str, keypoints: Keypoints) -> int:
+    """K as both arrays say it (for a map without keypoints, which only needs to know K > 0)."""
+    counts = set()
+    for name in ("xyz", "descriptors"):
+        try:
+            shape = np.shape(getattr(keypoints, name))
+        except Exception as exc:  # ragged lists and the like
+            raise InvalidRecord(record_id, f"keypoints.{name}", f"not an array: {exc}") from exc
+        counts.add(int(shape[0]) if shape else 1)
+    return max(counts)
+
+
+def _check_keypoints(record_id: str, keypoints: object, config: MapConfig, map_name: str) -> Keypoints | None:
+    """The record's keypoints in canonical dtypes (empty for None), or None for a map without them."""
+    if keypoints is not None and not isinstance(keypoints, Keypoints):
+        raise InvalidRecord(
+            record_id, "keypoints", f"must be a Keypoints or None, got {type(keypoints).__name__}"
+        )
+    if not config.has_keypoints:
+        if keypoints is not None and _keypoint_count(record_id, keypoints) > 0:
+            raise InvalidRecord(
+                record_id,
+                "keypoints",
+                f"map {map_name!r} was created without keypoints (keypoint_bytes = 0); "
+                "send the frame without keypoints or ingest it into a map created with keypoints",
+            )
+        return None
+    if keypoints is None:
+        return Keypoints.empty(config.keypoint_bytes)
+    xyz = _array(record_id, "keypoints.xyz", keypoints.xyz, np.float32, (-1, 3))
+    try:
+        raw = np.asarray(keypoints.descriptors)
+    except Exception as exc:
+        raise InvalidRecord(record_id, "keypoints.descriptors", f"not an array: {exc}") from exc
+    # Binary descriptors: a cast from another dtype would silently wrap or truncate bits.
+    if raw.dtype != np.uint8:
+        raise InvalidRecord(record_id, "keypoints.descriptors", f"must be uint8, got dtype {raw.dtype}")
+    descriptors = _array(record_id, "keypoints.descriptors", raw, np.uint8, (-1, config.keypoint_bytes))
+    if descriptors.shape[0] != xyz.shape[0]:
+        raise InvalidRecord(
+            record_id,
+            "keypoints.descriptors",
+            f"{descriptors.shape[0]} descriptors for {xyz.shape[0]} keypoint positions",
+        )
+    if xyz.shape[0] > config.max_keypoints:
+        raise InvalidRecord(
+            record_id, "keypoints.xyz", f"{xyz.shape[0]} keypoints, the map allows {config.max_keypoints}"
+        )
+    return Keypoints(xyz, descriptors)
+
+
 def normalize_record(record: object, config: MapConfig, map_name: str) -> FrameRecord:
     """Validate `record` against the map's config and return it with canonical dtypes.
 
     Raises `InvalidRecord` (naming the field) for a bad id, shape, dtype, NaN/inf, non-rigid pose,
-    un-normalised descriptor or too many points, and `ModelMismatch` for another model's fingerprint.
+    un-normalised descriptor, too many points, bad or too many keypoints, or keypoints sent to a map
+    created without them; and `ModelMismatch` for another model's fingerprint. For a map with keypoints,
+    `keypoints=None` becomes an empty `Keypoints`; for one without, the result's `keypoints` is None.
     """
     if not isinstance(record, FrameRecord):
         raise InvalidRecord(getattr(record, "frame_id", None), "record", "must be a FrameRecord")
@@ -147,6 +231,7 @@ def normalize_record(record: object, config: MapConfig, map_name: str) -> FrameR
         timestamp = float(timestamp)
         if not math.isfinite(timestamp):
             raise InvalidRecord(fid, "timestamp", "must be finite")
+    keypoints = _check_keypoints(fid, record.keypoints, config, map_name)
     return FrameRecord(
         frame_id=fid,
         pose=pose,
@@ -157,6 +242,7 @@ def normalize_record(record: object, config: MapConfig, map_name: str) -> FrameR
         centre_xyz=centre_xyz,
         points=points,
         timestamp=timestamp,
+        keypoints=keypoints,
     )
 
 

@@ -14,6 +14,13 @@ by any Arrow tool (Ray Data, DuckDB, pandas) without our code; points are a list
   centre_xyz     fixed_size_list<float32>[C*3]
   points         list<fixed_size_list<float16>[9]>
   *_digest       fixed_size_binary[16]           see `index.digests`
+
+A map created with keypoints (`MapConfig.keypoint_bytes` = B > 0) has three more columns; a map
+without them has exactly the columns above (maps written before keypoints existed are such maps):
+
+  kp_xyz            list<fixed_size_list<float32>[3]>   keypoint positions [K x 3], camera frame
+  kp_desc           list<fixed_size_list<uint8>[B]>     binary descriptors [K x B]
+  keypoints_digest  fixed_size_binary[16]
 """
 
 from __future__ import annotations
@@ -22,7 +29,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.compute as pc
 
 from index.config import MapConfig
 from index.digests import (
@@ -30,9 +36,10 @@ from index.digests import (
     centres_digest,
     descriptor_digest,
     ident_digest,
+    keypoints_digest,
     record_digest,
 )
-from index.records import POINT_CHANNELS, FrameRecord, Intrinsics
+from index.records import POINT_CHANNELS, FrameRecord, Intrinsics, Keypoints
 
 IDENT_COLUMNS = ["key", "frame_id", "ident_digest"]
 DESCRIPTOR_COLUMNS = ["key", "descriptor", "descriptor_digest"]
@@ -53,51 +60,71 @@ GEOMETRY_COLUMNS = [
     "points",
     "record_digest",
 ]
+# What `fetch_keypoints` reads, and exactly what the "keypoints" digest covers (keypoint maps only).
+KEYPOINT_COLUMNS = ["key", "kp_xyz", "kp_desc", "keypoints_digest"]
+
+# The digest groups every map has, in the order full reads check them.
+BASE_DIGEST_GROUPS = ("ident", "descriptor", "centres", "record")
+
+
+def digest_groups(config: MapConfig) -> tuple[str, ...]:
+    """The digest groups of a map of this config: the base four, plus "keypoints" if it stores them."""
+    return (*BASE_DIGEST_GROUPS, "keypoints") if config.has_keypoints else BASE_DIGEST_GROUPS
 
 
 def arrow_schema(config: MapConfig) -> pa.Schema:
-    """The record schema for a map of this config."""
+    """The record schema for a map of this config (see the module docstring)."""
     digest = pa.binary(DIGEST_SIZE)
-    return pa.schema(
-        [
-            pa.field("key", pa.int64(), nullable=False),
-            pa.field("frame_id", pa.string(), nullable=False),
-            pa.field("timestamp", pa.float64()),
-            pa.field("model_fingerprint", pa.string(), nullable=False),
-            pa.field("pose", pa.list_(pa.float64(), 16), nullable=False),
-            pa.field("fx", pa.float64(), nullable=False),
-            pa.field("fy", pa.float64(), nullable=False),
-            pa.field("cx", pa.float64(), nullable=False),
-            pa.field("cy", pa.float64(), nullable=False),
-            pa.field("width", pa.int32(), nullable=False),
-            pa.field("height", pa.int32(), nullable=False),
-            pa.field("descriptor", pa.list_(pa.float32(), config.descriptor_dim), nullable=False),
-            pa.field(
-                "centres", pa.list_(pa.float16(), config.num_centres * config.centre_dim), nullable=False
-            ),
-            pa.field("centre_xyz", pa.list_(pa.float32(), config.num_centres * 3), nullable=False),
-            pa.field("points", pa.list_(pa.list_(pa.float16(), POINT_CHANNELS)), nullable=False),
-            pa.field("ident_digest", digest, nullable=False),
-            pa.field("descriptor_digest", digest, nullable=False),
-            pa.field("centres_digest", digest, nullable=False),
-            pa.field("record_digest", digest, nullable=False),
+    fields = [
+        pa.field("key", pa.int64(), nullable=False),
+        pa.field("frame_id", pa.string(), nullable=False),
+        pa.field("timestamp", pa.float64()),
+        pa.field("model_fingerprint", pa.string(), nullable=False),
+        pa.field("pose", pa.list_(pa.float64(), 16), nullable=False),
+        pa.field("fx", pa.float64(), nullable=False),
+        pa.field("fy", pa.float64(), nullable=False),
+        pa.field("cx", pa.float64(), nullable=False),
+        pa.field("cy", pa.float64(), nullable=False),
+        pa.field("width", pa.int32(), nullable=False),
+        pa.field("height", pa.int32(), nullable=False),
+        pa.field("descriptor", pa.list_(pa.float32(), config.descriptor_dim), nullable=False),
+        pa.field("centres", pa.list_(pa.float16(), config.num_centres * config.centre_dim), nullable=False),
+        pa.field("centre_xyz", pa.list_(pa.float32(), config.num_centres * 3), nullable=False),
+        pa.field("points", pa.list_(pa.list_(pa.float16(), POINT_CHANNELS)), nullable=False),
+        pa.field("ident_digest", digest, nullable=False),
+        pa.field("descriptor_digest", digest, nullable=False),
+        pa.field("centres_digest", digest, nullable=False),
+        pa.field("record_digest", digest, nullable=False),
+    ]
+    if config.has_keypoints:
+        fields += [
+            pa.field("kp_xyz", pa.list_(pa.list_(pa.float32(), 3)), nullable=False),
+            pa.field("kp_desc", pa.list_(pa.list_(pa.uint8(), config.keypoint_bytes)), nullable=False),
+            pa.field("keypoints_digest", digest, nullable=False),
         ]
-    )
+    return pa.schema(fields)
 
 
 def _fixed(values: np.ndarray, width: int, type_: pa.DataType) -> pa.FixedSizeListArray:
     return pa.FixedSizeListArray.from_arrays(pa.array(values.reshape(-1), type=type_), width)
 
 
+def _list_of_rows(rows: list[np.ndarray], width: int, dtype: type, type_: pa.DataType) -> pa.ListArray:
+    """list<fixed_size_list<type_>[width]> of one [n_i x width] array per row."""
+    offsets = np.zeros(len(rows) + 1, dtype=np.int32)
+    np.cumsum([r.shape[0] for r in rows], out=offsets[1:])
+    flat = np.concatenate(rows).reshape(-1) if offsets[-1] else np.zeros(0, dtype=dtype)
+    inner = pa.FixedSizeListArray.from_arrays(pa.array(flat, type=type_), width)
+    return pa.ListArray.from_arrays(pa.array(offsets), inner)
+
+
 def records_to_table(records: list[FrameRecord], keys: np.ndarray, config: MapConfig) -> pa.Table:
-    """Arrow table of validated records (see `records.normalize_record`) with their keys and digests."""
+    """Arrow table of validated records (see `records.normalize_record`) with their keys and digests.
+
+    For a map with keypoints every record carries a `Keypoints` (normalize_record sees to it).
+    """
     n = len(records)
     intr = [r.intrinsics for r in records]
-    points = [r.points for r in records]
-    offsets = np.zeros(n + 1, dtype=np.int32)
-    np.cumsum([p.shape[0] for p in points], out=offsets[1:])
-    flat_points = np.concatenate(points).reshape(-1) if offsets[-1] else np.zeros(0, dtype=np.float16)
-    inner = pa.FixedSizeListArray.from_arrays(pa.array(flat_points, type=pa.float16()), POINT_CHANNELS)
     columns = {
         "key": pa.array(keys, type=pa.int64()),
         "frame_id": pa.array([r.frame_id for r in records], type=pa.string()),
@@ -125,7 +152,7 @@ def records_to_table(records: list[FrameRecord], keys: np.ndarray, config: MapCo
             config.num_centres * 3,
             pa.float32(),
         ),
-        "points": pa.ListArray.from_arrays(pa.array(offsets), inner),
+        "points": _list_of_rows([r.points for r in records], POINT_CHANNELS, np.float16, pa.float16()),
         "ident_digest": pa.array(
             [ident_digest(k, r.frame_id) for k, r in zip(keys, records, strict=True)], pa.binary(DIGEST_SIZE)
         ),
@@ -160,6 +187,16 @@ def records_to_table(records: list[FrameRecord], keys: np.ndarray, config: MapCo
             pa.binary(DIGEST_SIZE),
         ),
     }
+    if config.has_keypoints:
+        kps = [r.keypoints for r in records]
+        columns["kp_xyz"] = _list_of_rows([k.xyz for k in kps], 3, np.float32, pa.float32())
+        columns["kp_desc"] = _list_of_rows(
+            [k.descriptors for k in kps], config.keypoint_bytes, np.uint8, pa.uint8()
+        )
+        columns["keypoints_digest"] = pa.array(
+            [keypoints_digest(key, k.xyz, k.descriptors) for key, k in zip(keys, kps, strict=True)],
+            pa.binary(DIGEST_SIZE),
+        )
     return pa.Table.from_pydict(columns, schema=arrow_schema(config))
 
 
@@ -179,14 +216,45 @@ def digests_of(table: pa.Table, name: str) -> list[bytes]:
     return _column(table, name).to_pylist()
 
 
+def rows_of(table: pa.Table, name: str, dtype: type, width: int) -> list[np.ndarray]:
+    """A list<fixed_size_list[width]> column as one [n_i x width] array per row (views of one buffer).
+
+    `offsets` of a (possibly sliced) list array index its whole, unsliced `values`, and `flatten` of
+    those values honours their own offset, so the pair is consistent however the column was sliced.
+    """
+    col = _column(table, name)
+    offsets = col.offsets.to_numpy(zero_copy_only=False)
+    flat = np.asarray(col.values.flatten().to_numpy(zero_copy_only=False), dtype=dtype).reshape(-1, width)
+    return [flat[offsets[i] : offsets[i + 1]] for i in range(len(col))]
+
+
 def points_of(table: pa.Table) -> list[np.ndarray]:
     """The points column as one [P x 9] float16 array per row."""
-    col = _column(table, "points")
-    lengths = pc.list_value_length(col).to_numpy(zero_copy_only=False).astype(np.int64)
-    flat = np.asarray(col.flatten().flatten().to_numpy(zero_copy_only=False), dtype=np.float16)
-    flat = flat.reshape(-1, POINT_CHANNELS)
-    bounds = np.concatenate([[0], np.cumsum(lengths)])
-    return [flat[bounds[i] : bounds[i + 1]] for i in range(len(lengths))]
+    return rows_of(table, "points", np.float16, POINT_CHANNELS)
+
+
+def keypoints_of(table: pa.Table, config: MapConfig) -> list[Keypoints]:
+    """The keypoint columns as one `Keypoints` per row (arrays read-only); keypoint maps only."""
+    xyz = rows_of(table, "kp_xyz", np.float32, 3)
+    desc = rows_of(table, "kp_desc", np.uint8, config.keypoint_bytes)
+    out = []
+    for x, d in zip(xyz, desc, strict=True):
+        x.setflags(write=False)
+        d.setflags(write=False)
+        out.append(Keypoints(x, d))
+    return out
+
+
+def bad_keypoint_rows(table: pa.Table, keypoints: list[Keypoints]) -> list[int]:
+    """Keys of the rows of `table` (holding `KEYPOINT_COLUMNS`) whose keypoints digest does not verify,
+    given those rows already decoded by `keypoints_of` (saves decoding them twice)."""
+    keys = _column(table, "key").to_numpy(zero_copy_only=False)
+    stored = digests_of(table, "keypoints_digest")
+    return [
+        int(k)
+        for k, s, kp in zip(keys, stored, keypoints, strict=True)
+        if s != keypoints_digest(k, kp.xyz, kp.descriptors)
+    ]
 
 
 @dataclass(frozen=True)
@@ -231,6 +299,7 @@ def table_to_records(table: pa.Table, config: MapConfig) -> list[FrameRecord]:
     xyz = fixed_to_numpy(table, "centre_xyz", np.float32, (config.num_centres, 3))
     for a in (desc, centres, xyz):
         a.setflags(write=False)
+    keypoints = keypoints_of(table, config) if config.has_keypoints else [None] * table.num_rows
     return [
         FrameRecord(
             frame_id=geo.frame_ids[i],
@@ -242,6 +311,7 @@ def table_to_records(table: pa.Table, config: MapConfig) -> list[FrameRecord]:
             centre_xyz=xyz[i],
             points=geo.points[i],
             timestamp=geo.timestamps[i],
+            keypoints=keypoints[i],
         )
         for i in range(table.num_rows)
     ]
@@ -251,7 +321,7 @@ def bad_rows(table: pa.Table, group: str, config: MapConfig) -> list[int]:
     """Keys of the rows of `table` whose `group` digest (see `index.digests`) does not verify.
 
     `table` must hold the group's columns (`IDENT_COLUMNS`, `DESCRIPTOR_COLUMNS`, `CENTRES_COLUMNS`,
-    `GEOMETRY_COLUMNS`).
+    `GEOMETRY_COLUMNS`, `KEYPOINT_COLUMNS`).
     """
     keys = _column(table, "key").to_numpy(zero_copy_only=False)
     if group == "ident":
@@ -282,6 +352,10 @@ def bad_rows(table: pa.Table, group: str, config: MapConfig) -> list[int]:
             )
             for i, (k, intr) in enumerate(zip(keys, geo.intrinsics, strict=True))
         ]
+    elif group == "keypoints":
+        if not config.has_keypoints:
+            raise ValueError("this map stores no keypoints: it has no keypoints digest")
+        return bad_keypoint_rows(table, keypoints_of(table, config))
     else:
         raise ValueError(f"unknown digest group {group!r}")
     return [int(k) for k, s, c in zip(keys, stored, computed, strict=True) if s != c]

@@ -22,20 +22,24 @@ import pyarrow as pa
 from index.centres_cache import CentresSlab
 from index.config import IndexConfig, MapConfig, OpenOptions
 from index.digests import DIGEST_SIZE
-from index.errors import CorruptMapError, FrameNotFound, InvalidRecord
+from index.errors import CorruptMapError, FrameNotFound, InvalidRecord, KeypointsUnavailable
 from index.faiss_index import VectorIndex, choose_kind
 from index.index_cache import CacheHeader, CacheInvalid, list_caches, read_cache
 from index.lance_errors import lance_errors
 from index.manifest import Manifest, VersionEntry
-from index.records import FrameRecord, Intrinsics
+from index.records import FrameRecord, Intrinsics, Keypoints
 from index.schema import (
     CENTRES_COLUMNS,
     DESCRIPTOR_COLUMNS,
     GEOMETRY_COLUMNS,
     IDENT_COLUMNS,
+    KEYPOINT_COLUMNS,
+    bad_keypoint_rows,
     bad_rows,
+    digest_groups,
     fixed_to_numpy,
     geometry_of,
+    keypoints_of,
     table_to_records,
 )
 from index.verify import BackgroundVerifier, VerifiedFiles, VerifyStats, open_version
@@ -192,6 +196,11 @@ class MapView:
         return self.entry.version
 
     @property
+    def has_keypoints(self) -> bool:
+        """Whether the map stores keypoints (created with `MapConfig.keypoint_bytes` > 0)."""
+        return self.config.keypoint_bytes > 0
+
+    @property
     def frame_count(self) -> int:
         """Frames in this version."""
         return len(self.rows.frame_ids)
@@ -283,6 +292,31 @@ class MapView:
             tuple(frame_ids), geo.poses, tuple(geo.intrinsics), tuple(geo.points), tuple(geo.timestamps)
         )
 
+    def fetch_keypoints(self, frame_ids: list[str]) -> list[Keypoints]:
+        """The stored keypoints of `frame_ids` (one `Keypoints` each, in that order), in one read.
+
+        Each: xyz [K x 3] float32 (camera frame of that database frame, metres, OpenCV axes),
+        descriptors [K x B] uint8; K may be 0. Reads the keypoint columns only and checks their digest
+        per `verify_rows_on_read` (`CorruptMapError` on a mismatch). Raises `KeypointsUnavailable` for
+        a map created without keypoints, `FrameNotFound` for an unknown id.
+        """
+        self._guard()
+        if not self.has_keypoints:
+            raise KeypointsUnavailable(self.name)
+        check = self._ctx.options.verify_rows_on_read
+        positions = self._positions(frame_ids)
+        # Rows in storage order, decoded once, then put in the order asked (cheaper than reordering
+        # the table's list columns).
+        unique, inverse = np.unique(positions, return_inverse=True)
+        columns = KEYPOINT_COLUMNS if check else KEYPOINT_COLUMNS[:-1]
+        table = _take_sorted(self._ctx, self.dataset, self.rows, unique, columns)
+        keypoints = keypoints_of(table, self.config)
+        if check:
+            bad = bad_keypoint_rows(table, keypoints)
+            if bad:
+                raise _digest_mismatch(self._ctx, "keypoints", bad)
+        return [keypoints[i] for i in inverse]
+
     def get_frame(self, frame_id: str) -> FrameRecord:
         """The full stored record of one frame (raises `FrameNotFound`)."""
         return self.get_frames([frame_id])[0]
@@ -292,7 +326,7 @@ class MapView:
         self._guard()
         table = self._take(self._positions(frame_ids), None)
         if self._ctx.options.verify_rows_on_read:
-            for group in ("ident", "descriptor", "centres", "record"):
+            for group in digest_groups(self.config):
                 self._check_rows(table, group)
         return table_to_records(table, self.config)
 
@@ -341,6 +375,20 @@ def _take(
     sorted unique positions and reorder.
     """
     unique, inverse = np.unique(positions, return_inverse=True)
+    table = _take_sorted(ctx, dataset, rows, unique, columns)
+    if not np.array_equal(inverse, np.arange(len(unique))):
+        table = table.take(pa.array(inverse))
+    return table
+
+
+def _take_sorted(
+    ctx: ViewContext,
+    dataset: lance.LanceDataset,
+    rows: RowMap,
+    unique: np.ndarray,
+    columns: list[str] | None,
+) -> pa.Table:
+    """Rows at the sorted unique positions `unique`, in that order; checks their keys against the mapping."""
     if columns is not None and "key" not in columns:
         columns = ["key", *columns]
     with lance_errors(ctx.name, "read rows"):
@@ -348,17 +396,19 @@ def _take(
     got = table.column("key").to_numpy()
     if got.shape != unique.shape or not np.array_equal(got, rows.keys[unique]):
         raise CorruptMapError(ctx.name, "rows read do not match the id mapping", "records.lance")
-    if not np.array_equal(inverse, np.arange(len(unique))):
-        table = table.take(pa.array(inverse))
     return table
+
+
+def _digest_mismatch(ctx: ViewContext, group: str, bad: list[int]) -> CorruptMapError:
+    return CorruptMapError(
+        ctx.name, f"{group} digest mismatch for {len(bad)} row(s) (keys {bad[:5]})", "records.lance"
+    )
 
 
 def _check_rows(ctx: ViewContext, table: pa.Table, group: str) -> None:
     bad = bad_rows(table, group, ctx.config)
     if bad:
-        raise CorruptMapError(
-            ctx.name, f"{group} digest mismatch for {len(bad)} row(s) (keys {bad[:5]})", "records.lance"
-        )
+        raise _digest_mismatch(ctx, group, bad)
 
 
 def _read_descriptors(
