@@ -1,16 +1,20 @@
 """The pose stage of a query and the LOCALIZED / NOT_LOCALIZED decision (model.geometry.registration).
 
-After reranking, the query's SCC centres are matched with those of the best `candidates` matches,
-RANSAC + point-to-plane ICP against each candidate's stored points give query camera -> candidate
-camera, chained with the candidate's stored pose to the query's camera -> map pose (4x4, metres,
-OpenCV axes). With several candidates the agreeing estimates are combined (consensus).
+Two methods, both giving query camera -> candidate camera chained with the candidate's stored pose to
+the query's camera -> map pose (4x4, metres, OpenCV axes):
 
-Decision (registration.decide): when a pose was asked for, LOCALIZED when the pose passes the geometric
-criteria of `RejectionConfig` (inliers, ICP fitness, rmse), the operating point calibrated on data with
-the score checks off (model card, "Relocalization (pose)"); a score gate on top would move it off that
-point. Without a pose (return_pose=false) the best match's score must reach the threshold of the
-ranking used (`Settings.localize_threshold` for CSCC scores, `Settings.global_threshold` with
-rerank=false).
+* "keypoints" (`PoseStep.verify`, the default): the query's RGB-D keypoints are matched with the stored
+  keypoints of the best reranked candidates, RANSAC on the best few, point-to-plane ICP of the best
+  hypothesis on the candidate's stored points (registration.keypoint_pose). LOCALIZED when the
+  evidence passes the model folder's calibrated `KeypointDecision` (model/localization.py;
+  `Settings.keypoint_min_*` override it); `confidence` is that folder's calibrated probability that
+  the pose is within 10 cm / 10 degrees.
+* "centres" (`PoseStep.estimate`, geometry only: maps stored without keypoints, queries without
+  colour): the query's SCC centres matched with the candidates' centres, RANSAC + ICP; LOCALIZED when
+  the pose passes `RejectionConfig` (inliers, ICP fitness, rmse).
+
+Without a pose (return_pose=false) the best match's score must reach the threshold of the ranking used
+(`Settings.localize_threshold` for CSCC scores, `Settings.global_threshold` with rerank=false).
 """
 
 from __future__ import annotations
@@ -30,6 +34,9 @@ from model.geometry.registration import (
     decide,
     estimate_poses,
 )
+from model.geometry.registration.keypoint_pose import KeypointCandidate, VerificationConfig, verify_candidates
+from model.geometry.registration.keypoints import FrameKeypoints
+from model.localization import ConfidenceModel, KeypointDecision
 from service.runtime import Embedding
 
 
@@ -46,6 +53,18 @@ class PoseOutcome:
     candidate: str | None
     failure: str | None
     timing_ms: dict[str, float] = field(default_factory=dict)
+    method: str = "centres"
+    matches: int = 0
+    candidates_verified: int = 0
+    refined: bool = False
+    note: str | None = None
+    # Keypoint method: the calibrated decision's verdict (None for the centre method, decided later).
+    accepted: bool | None = None
+    rejections: tuple[str, ...] = ()
+
+    @property
+    def inlier_ratio(self) -> float:
+        return self.inliers / self.matches if self.matches else 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -70,6 +89,60 @@ class PoseStep:
     config: PoseConfig = field(default_factory=PoseConfig)
     rejection: RejectionConfig = field(default_factory=RejectionConfig)
     candidates: int = 1
+    verification: VerificationConfig = field(default_factory=VerificationConfig)
+    keypoint_decision: KeypointDecision = field(default_factory=KeypointDecision)
+    confidence: ConfidenceModel = field(default_factory=ConfidenceModel)
+
+    def verify(
+        self, query: FrameKeypoints, net: NetworkInput, candidates: list[KeypointCandidate]
+    ) -> PoseOutcome:
+        """The keypoint-verified pose against `candidates` (best first; the first
+        `verification.candidates` are matched) and the calibrated verdict on it."""
+        start = time.perf_counter()
+        v = verify_candidates(
+            query.xyz, query.descriptors, net.xyz, net.normals, candidates, self.verification
+        )
+        timing = {
+            "verify": (time.perf_counter() - start) * 1000.0,
+            **{f"verify_{k}": t for k, t in v.timing_ms.items()},
+        }
+        verified = min(len(candidates), self.verification.candidates)
+        if v.pose is None:
+            return PoseOutcome(
+                pose=None,
+                confidence=0.0,
+                inliers=0,
+                fitness=float("nan"),
+                rmse=float("nan"),
+                agreeing=0,
+                candidate=None,
+                failure=v.failure,
+                timing_ms=timing,
+                method="keypoints",
+                matches=v.matches,
+                candidates_verified=verified,
+                accepted=False,
+                rejections=(f"no pose: {v.failure}",) if v.failure else ("no pose",),
+            )
+        accepted, reasons = self.keypoint_decision.accepts(v.inliers, v.inlier_ratio, v.icp_fitness)
+        assert v.best is not None
+        return PoseOutcome(
+            pose=tuple(float(x) for x in np.asarray(v.pose).reshape(16)),
+            confidence=self.confidence.probability(v.inliers, v.inlier_ratio, v.icp_fitness),
+            inliers=v.inliers,
+            fitness=v.icp_fitness,
+            rmse=v.icp_rmse,
+            agreeing=v.agreeing,
+            candidate=candidates[v.best].frame_id,
+            failure=None,
+            timing_ms=timing,
+            method="keypoints",
+            matches=v.matches,
+            candidates_verified=verified,
+            refined=v.refined,
+            accepted=accepted,
+            rejections=reasons,
+        )
 
     def estimate(self, net: NetworkInput, emb: Embedding, matches: list[PoseCandidate]) -> PoseOutcome:
         """The query's pose from `matches` (best first; the first `candidates` are used)."""
@@ -110,6 +183,7 @@ class PoseStep:
             candidate=chosen[best].frame_id if pose is not None else None,
             failure=None if pose is not None else est.failure,
             timing_ms=timing,
+            matches=int(est.correspondences),
         )
 
     def decide(
@@ -124,6 +198,8 @@ class PoseStep:
         """(localized, reasons it is not) for the best match's scores and the pose (None: not asked)."""
         if score is None:
             return False, ("the map has no frames",)
+        if pose is not None and pose.accepted is not None:
+            return pose.accepted, pose.rejections
         if pose is not None:
             cfg = replace(self.rejection, min_rerank_score=None, min_global_score=None)
         else:

@@ -27,25 +27,28 @@ import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
-from index import FrameRecord, Map, MapConfig, MapStore, OpenOptions, StoreError
+from index import FrameRecord, Keypoints, Map, MapConfig, MapStore, MapView, OpenOptions, StoreError
 from index import Intrinsics as RecordIntrinsics
 from index.records import normalize_record
+from index.view import Centres, Geometry
 from model.geometry.errors import GeometryError, TooLittleGeometryError
 from model.geometry.frame import RGBDFrame
 from model.geometry.preprocess import NetworkInput, preprocess_frame, preprocess_points
 from model.geometry.registration import RejectionConfig
+from model.geometry.registration.keypoint_pose import KeypointCandidate
+from model.geometry.registration.keypoints import ORB_BYTES, FrameKeypoints, frame_keypoints
 from model.ranking import final_scores
 from service.decode import DecodeLimits, decode_frame
 from service.errors import FailedPrecondition, InvalidInput, ServiceError, TooLarge, Unavailable
 from service.frames import DecodedPoints, FrameInput
 from service.map_refresher import MapRefresher
 from service.metrics import ServiceMetrics
-from service.pose_step import PoseCandidate, PoseStep
+from service.pose_step import PoseCandidate, PoseOutcome, PoseStep
 from service.results import (
     LOCALIZED,
     NOT_LOCALIZED,
@@ -55,6 +58,7 @@ from service.results import (
     LocalizeResult,
     MapSummary,
     Match,
+    PoseEvidence,
 )
 from service.runtime import Embedding, ModelLoadError, ModelRuntime, RuntimeConfig, RuntimeInputError
 from service.settings import Settings
@@ -133,6 +137,47 @@ def _pose16(pose: np.ndarray) -> tuple[float, ...]:
     return tuple(float(v) for v in np.asarray(pose, dtype=np.float64).reshape(16))
 
 
+def _override(value: object, default: object) -> object:
+    return default if value is None else value
+
+
+def pose_step_for(runtime: ModelRuntime, settings: Settings) -> PoseStep:
+    """The pose stage of this model: the model folder's calibrated operating point (localization.json),
+    each value overridden by the setting of the same meaning when that is set."""
+    loc = runtime.localization
+    if not loc.calibrated:
+        log.warning(
+            "model folder %s has no calibrated localization.json: LOCALIZED answers use conservative "
+            "uncalibrated defaults (keypoint inliers >= %d, ICP fitness >= %s)",
+            settings.model_dir,
+            loc.keypoint_decision.min_inliers,
+            loc.keypoint_decision.min_fitness,
+        )
+    kd, cd = loc.keypoint_decision, loc.centre_decision
+    verification = loc.verification
+    if settings.verify_candidates is not None:
+        verification = replace(
+            verification,
+            candidates=settings.verify_candidates,
+            hypotheses=min(verification.hypotheses, settings.verify_candidates),
+        )
+    return PoseStep(
+        rejection=RejectionConfig(
+            min_inliers=_override(settings.pose_min_inliers, cd.min_inliers),  # type: ignore[arg-type]
+            min_fitness=_override(settings.pose_min_fitness, cd.min_fitness),  # type: ignore[arg-type]
+            max_rmse=_override(settings.pose_max_rmse, cd.max_rmse),  # type: ignore[arg-type]
+        ),
+        candidates=settings.pose_candidates,
+        verification=verification,
+        keypoint_decision=replace(
+            kd,
+            min_inliers=int(_override(settings.keypoint_min_inliers, kd.min_inliers)),  # type: ignore[arg-type]
+            min_fitness=_override(settings.keypoint_min_fitness, kd.min_fitness),  # type: ignore[arg-type]
+        ),
+        confidence=loc.confidence,
+    )
+
+
 class Recognizer:
     """See the module docstring. Construct with `Recognizer.open(settings)`."""
 
@@ -183,14 +228,7 @@ class Recognizer:
             )
         runtime = ModelRuntime.from_dir(model_dir, RuntimeConfig(intra_op_threads=settings.intra_op_threads))
         store = MapStore(settings.store, options=OpenOptions(verify=settings.verify))  # type: ignore[arg-type]
-        pose_step = PoseStep(
-            rejection=RejectionConfig(
-                min_inliers=settings.pose_min_inliers,
-                min_fitness=settings.pose_min_fitness,
-                max_rmse=settings.pose_max_rmse,
-            ),
-            candidates=settings.pose_candidates,
-        )
+        pose_step = pose_step_for(runtime, settings)
         recognizer = cls(runtime, store, RecognizerConfig.from_settings(settings), metrics, pose_step)
         for name in store.list_maps():
             try:
@@ -260,6 +298,8 @@ class Recognizer:
             num_centres=num_centres,
             centre_dim=centre_dim,
             max_points=max(self.runtime.preprocess_config.num_points, 1),
+            keypoint_bytes=ORB_BYTES,
+            max_keypoints=self.runtime.localization.keypoints.max_keypoints,
         )
         with _store_errors():
             self.store.create_map(map_id, config)
@@ -349,7 +389,22 @@ class Recognizer:
         except RuntimeInputError as exc:
             raise InvalidInput(str(exc), "frame") from exc
 
-    def _record(self, decoded: RGBDFrame | DecodedPoints, net: NetworkInput, emb: Embedding) -> FrameRecord:
+    def _keypoints(self, decoded: RGBDFrame | DecodedPoints) -> FrameKeypoints | None:
+        """The frame's RGB-D keypoints; None for a point cloud or a frame without colour."""
+        if not isinstance(decoded, RGBDFrame) or decoded.color is None:
+            return None
+        try:
+            return frame_keypoints(decoded, self.runtime.localization.keypoints)
+        except GeometryError as exc:
+            raise InvalidInput(f"color: {exc}", "color") from exc
+
+    def _record(
+        self,
+        decoded: RGBDFrame | DecodedPoints,
+        net: NetworkInput,
+        emb: Embedding,
+        keypoints: FrameKeypoints | None = None,
+    ) -> FrameRecord:
         if isinstance(decoded, DecodedPoints):
             width, height = decoded.image_size
         else:
@@ -366,6 +421,7 @@ class Recognizer:
             centre_xyz=emb.centre_xyz,
             points=net.points,
             timestamp=decoded.timestamp,
+            keypoints=None if keypoints is None else Keypoints(keypoints.xyz, keypoints.descriptors),
         )
 
     def _embed_many(self, nets: list[NetworkInput]) -> list[Embedding | ServiceError]:
@@ -401,8 +457,10 @@ class Recognizer:
         m = self._serving_map(map_id)
         watch = _Stopwatch(check)
         outcomes: list[IngestOutcome | None] = [None] * len(frames)
-        pending: list[tuple[int, RGBDFrame | DecodedPoints, NetworkInput]] = []
+        pending: list[tuple[int, RGBDFrame | DecodedPoints, NetworkInput, FrameKeypoints | None]] = []
         seen: set[str] = set()
+        # Maps created before keypoints existed store none (their schema has no place for them).
+        with_keypoints = m.config.keypoint_bytes > 0
         for i, frame in enumerate(frames):
             try:
                 with watch.stage("decode"):
@@ -414,20 +472,24 @@ class Recognizer:
                 seen.add(decoded.frame_id)
                 with watch.stage("preprocess"):
                     net = self._network_input(decoded)
+                keypoints = None
+                if with_keypoints:
+                    with watch.stage("keypoints"):
+                        keypoints = self._keypoints(decoded)
             except _FRAME_ERRORS as exc:
                 outcomes[i] = IngestOutcome(frame.frame_id, False, exc.message, exc.field)
                 continue
-            pending.append((i, decoded, net))
+            pending.append((i, decoded, net, keypoints))
         with watch.stage("embed"):
-            embeddings = self._embed_many([net for _, _, net in pending])
+            embeddings = self._embed_many([net for _, _, net, _ in pending])
         records: list[FrameRecord] = []
         slots: list[int] = []
-        for (i, decoded, net), emb in zip(pending, embeddings, strict=True):
+        for (i, decoded, net, keypoints), emb in zip(pending, embeddings, strict=True):
             try:
                 if isinstance(emb, ServiceError):
                     raise emb
                 try:
-                    record = normalize_record(self._record(decoded, net, emb), m.config, m.name)
+                    record = normalize_record(self._record(decoded, net, emb, keypoints), m.config, m.name)
                 except StoreError as exc:
                     raise service_error(exc) from exc
             except _FRAME_ERRORS as exc:
@@ -497,11 +559,17 @@ class Recognizer:
         watch = _Stopwatch(check)
         with watch.stage("decode"):
             decoded = decode_frame(query, self.config.limits, executor=self._helpers)
+        view = m.snapshot()
+        # The keypoints are only needed for the pose; a helper thread extracts them while the main one
+        # preprocesses and embeds (OpenCV releases the GIL).
+        want_keypoints = return_pose and view.has_keypoints and isinstance(decoded, RGBDFrame)
+        pending_keypoints = None
+        if want_keypoints and self._helpers is not None:
+            pending_keypoints = self._helpers.submit(self._timed_keypoints, decoded)
         with watch.stage("preprocess"):
             net = self._network_input(decoded)
         with watch.stage("embed"):
             emb = self._embed(net)
-        view = m.snapshot()
         with watch.stage("search"), _store_errors():
             hits = (
                 view.search(np.asarray(emb.descriptor, dtype=np.float32), top_n) if view.frame_count else []
@@ -515,31 +583,57 @@ class Recognizer:
                     centres = view.fetch_centres(ids)
                 local = self.runtime.rerank(np.asarray(emb.centres), centres.centres.astype(np.float32))
                 scores = final_scores(global_scores, local, self.runtime.ranking)
-        order = np.argsort(-scores, kind="stable")[:top_k]
+        ranked = np.argsort(-scores, kind="stable")
+        order = ranked[:top_k]
         top_ids = [ids[i] for i in order]
-        # Poses (and stored points, for the pose stage) of the matches only: no descriptors or centres.
+        verify_ids = [ids[i] for i in ranked[: self.pose_step.verification.candidates]] if return_pose else []
+        # Poses (and stored points, for the pose stage) of the matches and the verified candidates only.
+        wanted = list(dict.fromkeys(top_ids + verify_ids))
         with watch.stage("fetch"), _store_errors():
-            geometry = view.fetch_geometry(top_ids) if top_ids else None
+            geometry = view.fetch_geometry(wanted) if wanted else None
+        row = {fid: j for j, fid in enumerate(wanted)}
         matches = [
-            Match(fid, float(scores[i]), float(global_scores[i]), _pose16(geometry.poses[j]))
-            for j, (i, fid) in enumerate(zip(order, top_ids, strict=True))
+            Match(fid, float(scores[i]), float(global_scores[i]), _pose16(geometry.poses[row[fid]]))
+            for i, fid in zip(order, top_ids, strict=True)
         ]
         threshold = self.config.localize_threshold if rerank else self.config.global_threshold
-        pose = None
+        pose: PoseOutcome | None = None
         if return_pose and geometry is not None:
-            with watch.stage("pose"):
-                count = min(self.pose_step.candidates, len(top_ids))
-                if rerank:
-                    feats, xyz = centres.centres[order[:count]], centres.centre_xyz[order[:count]]
+            query_keypoints, note = None, None
+            if want_keypoints:
+                if pending_keypoints is not None:
+                    query_keypoints, ms = pending_keypoints.result()
                 else:
-                    with _store_errors():
-                        fetched = view.fetch_centres(top_ids[:count])
-                    feats, xyz = fetched.centres, fetched.centre_xyz
-                candidates = [
-                    PoseCandidate(top_ids[j], feats[j], xyz[j], geometry.points[j], geometry.poses[j])
-                    for j in range(count)
-                ]
-                pose = self.pose_step.estimate(net, emb, candidates)
+                    query_keypoints, ms = self._timed_keypoints(decoded)
+                watch.ms["keypoints"] = ms
+                if query_keypoints is None:
+                    note = "the query has no colour image: verified with geometry only"
+            elif not view.has_keypoints:
+                note = "the map was stored without keypoints (re-ingest it to verify with keypoints)"
+            else:
+                note = "the query is a point cloud: verified with geometry only"
+            if query_keypoints is not None:
+                with watch.stage("fetch_keypoints"), _store_errors():
+                    stored = view.fetch_keypoints(verify_ids)
+                with watch.stage("pose"):
+                    candidates = [
+                        KeypointCandidate(
+                            fid,
+                            kp.xyz,
+                            kp.descriptors,
+                            geometry.points[row[fid]][:, 0:3].astype(np.float32),
+                            geometry.points[row[fid]][:, 3:6].astype(np.float32),
+                            geometry.poses[row[fid]],
+                        )
+                        for fid, kp in zip(verify_ids, stored, strict=True)
+                    ]
+                    pose = self.pose_step.verify(query_keypoints, net, candidates)
+            else:
+                with watch.stage("pose"):
+                    pose = self._centre_pose(
+                        view, net, emb, top_ids, order, geometry, row, centres if rerank and ids else None
+                    )
+                    pose = replace(pose, note=note)
         localized, reasons = self.pose_step.decide(
             score=matches[0].score if matches else None,
             global_score=matches[0].global_score if matches else None,
@@ -551,6 +645,20 @@ class Recognizer:
         timing = watch.total()
         self.metrics.observe_stages("localize", timing)
         self.metrics.localize_status.labels(status).inc()
+        evidence = None
+        if pose is not None:
+            evidence = PoseEvidence(
+                method=pose.method,
+                candidate=pose.candidate,
+                candidates_verified=pose.candidates_verified,
+                matches=pose.matches,
+                inliers=pose.inliers,
+                inlier_ratio=pose.inlier_ratio,
+                icp_fitness=None if np.isnan(pose.fitness) else pose.fitness,
+                icp_rmse=None if np.isnan(pose.rmse) or np.isinf(pose.rmse) else pose.rmse,
+                agreeing=pose.agreeing,
+                note=pose.note,
+            )
         return LocalizeResult(
             status=status,
             matches=matches,
@@ -561,7 +669,45 @@ class Recognizer:
             inliers=None if pose is None else pose.inliers,
             pose_candidate=None if pose is None else pose.candidate,
             reasons=list(reasons),
+            evidence=evidence,
         )
+
+    def _timed_keypoints(self, decoded: RGBDFrame) -> tuple[FrameKeypoints | None, float]:
+        start = time.perf_counter()
+        keypoints = self._keypoints(decoded)
+        return keypoints, (time.perf_counter() - start) * 1000.0
+
+    def _centre_pose(
+        self,
+        view: MapView,
+        net: NetworkInput,
+        emb: Embedding,
+        top_ids: list[str],
+        order: np.ndarray,
+        geometry: Geometry,
+        row: dict[str, int],
+        reranked: Centres | None,
+    ) -> PoseOutcome:
+        """The geometry-only pose (SCC centres) against the best `pose_step.candidates` matches."""
+        count = min(self.pose_step.candidates, len(top_ids))
+        if reranked is not None:  # the centres the reranker read, in search order
+            feats, xyz = reranked.centres[order[:count]], reranked.centre_xyz[order[:count]]
+        else:
+            with _store_errors():
+                fetched = view.fetch_centres(top_ids[:count])
+            feats, xyz = fetched.centres, fetched.centre_xyz
+        candidates = [
+            PoseCandidate(
+                top_ids[j],
+                feats[j],
+                xyz[j],
+                geometry.points[row[top_ids[j]]],
+                geometry.poses[row[top_ids[j]]],
+            )
+            for j in range(count)
+        ]
+        outcome = self.pose_step.estimate(net, emb, candidates)
+        return replace(outcome, candidates_verified=count)
 
     # health --------------------------------------------------------------------------------------
     def check_ready(self) -> dict[str, object]:

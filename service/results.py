@@ -74,6 +74,35 @@ class Match:
 
 
 @dataclass(frozen=True)
+class PoseEvidence:
+    """What the pose of a LOCALIZED / NOT_LOCALIZED answer rests on.
+
+    method: "keypoints" (RGB-D keypoints of the query matched with the candidates' stored ones, RANSAC,
+        then point-to-plane ICP on the stored points) or "centres" (geometry only: the query's SCC
+        centres matched with the candidate's, for maps stored without keypoints and queries without
+        colour).
+    candidate: frame id of the candidate the pose came from (None when no candidate verified).
+    candidates_verified: candidates whose matches were counted; matches: putative correspondences with
+        `candidate`; inliers: RANSAC inliers among them; inlier_ratio = inliers / matches.
+    icp_fitness: share of query points within the ICP gate of the candidate's points after refinement;
+        icp_rmse: point-to-plane RMS residual of those pairs, metres (None when ICP did not run).
+    agreeing: verified candidates whose poses agree with the chosen one (itself included).
+    note: why the geometry-only method was used, when it was (e.g. "the map has no keypoints").
+    """
+
+    method: str
+    candidate: str | None
+    candidates_verified: int
+    matches: int
+    inliers: int
+    inlier_ratio: float
+    icp_fitness: float | None = None
+    icp_rmse: float | None = None
+    agreeing: int = 0
+    note: str | None = None
+
+
+@dataclass(frozen=True)
 class LocalizeResult:
     """The answer to one query; `NOT_LOCALIZED` is an answer, not an error."""
 
@@ -87,3 +116,5 @@ class LocalizeResult:
     pose_candidate: str | None = None
     # Why the answer is NOT_LOCALIZED (failed criteria, e.g. "inliers 4 < 8"); empty when LOCALIZED.
     reasons: list[str] = field(default_factory=list)
+    # The evidence of the pose stage (None when no pose was asked for or the map is empty).
+    evidence: PoseEvidence | None = None

@@ -4,10 +4,10 @@ Environment variables use the prefix ``PLACEREC_`` and the nested delimiter ``__
 ``PLACEREC_STORE=/data``, ``PLACEREC_HTTP_PORT=0`` (0 picks a free port), ``PLACEREC_API_KEYS='["k1 read:*"]'``.
 Settings name artifacts and runtime knobs, never the architecture (that travels with the model folder).
 
-The localization decision is documented on the fields: with a pose, the calibrated geometric criteria
-(`pose_min_inliers`, `pose_min_fitness`, `pose_max_rmse`) decide; without one (return_pose=false), the
-best match must score at least the threshold of the score it is ranked by (`localize_threshold`,
-`global_threshold`).
+The localization decision: with a pose, the model folder's calibrated operating point decides
+(localization.json; `keypoint_min_*`, `pose_min_*` override single values); without one
+(return_pose=false), the best match must score at least the threshold of the score it is ranked by
+(`localize_threshold`, `global_threshold`).
 """
 
 from __future__ import annotations
@@ -77,19 +77,30 @@ class Settings(BaseSettings):
     global_threshold: float = Field(
         0.8, ge=-1.0, le=1.0, description="Global score needed for LOCALIZED when rerank=false."
     )
-    pose_candidates: int = Field(1, ge=1, le=20, description="Best matches the pose is estimated against.")
-    # Geometric criteria of a LOCALIZED answer with a pose: the operating point calibrated at precision
-    # >= 0.95 for the shipped cpu model (model card, "Relocalization (pose)"), from
-    #   placerec eval --pose --data /work/runs/ds_cab --data /work/runs/ds_icl_dense --data /work/runs/ds_tum
-    #     --data /work/runs/ds_synth --calibrate-on /work/runs/ds_tum --calibrate-on /work/runs/ds_synth
-    #     --max-queries 75 --ranking fused
-    # (rmse did not help on that data, so its check is off).
-    pose_min_inliers: float | None = Field(6.5, description="RANSAC inliers needed (None: off).")
+    pose_candidates: int = Field(
+        1, ge=1, le=20, description="Best matches the geometry-only (centre) pose is estimated against."
+    )
+    # The localization operating point belongs to the model folder (localization.json, calibrated on
+    # real held-out sequences; model card, "Relocalization"). These settings override single values of
+    # it; None (the default) keeps the model's.
+    verify_candidates: int | None = Field(
+        None, ge=1, le=50, description="Reranked candidates verified with keypoints (None: the model's)."
+    )
+    keypoint_min_inliers: int | None = Field(
+        None, ge=3, description="Keypoint RANSAC inliers needed for LOCALIZED (None: the model's)."
+    )
+    keypoint_min_fitness: float | None = Field(
+        None, ge=0.0, le=1.0, description="ICP fitness needed for LOCALIZED (None: the model's)."
+    )
+    # The geometry-only pose (maps stored without keypoints, queries without colour).
+    pose_min_inliers: float | None = Field(
+        None, description="Centre RANSAC inliers needed (None: the model's)."
+    )
     pose_min_fitness: float | None = Field(
-        0.54375, description="Share of query points ICP explains (None: off)."
+        None, description="Share of query points ICP explains, centre pose (None: the model's)."
     )
     pose_max_rmse: float | None = Field(
-        None, description="Largest ICP point-to-plane rmse, metres (None: off)."
+        None, description="Largest ICP point-to-plane rmse of the centre pose, metres (None: the model's)."
     )
     refresh_interval_s: float = Field(
         2.0, ge=0, description="Seconds between checks for other processes' commits to open maps (0: off)."

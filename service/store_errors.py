@@ -8,6 +8,7 @@ from index import (
     FrameNotFound,
     InvalidMapName,
     InvalidRecord,
+    KeypointsUnavailable,
     MapBusy,
     MapClosed,
     MapExists,
@@ -41,6 +42,8 @@ def service_error(exc: StoreError) -> ServiceError:
         return NotFound(message, "version")
     if isinstance(exc, MapExists):
         return AlreadyExists(message, "map_id")
+    if isinstance(exc, KeypointsUnavailable):
+        return FailedPrecondition(message, "map_id")
     if isinstance(exc, ModelMismatch):
         return FailedPrecondition(message, "model_fingerprint")
     if isinstance(exc, CorruptExportError):

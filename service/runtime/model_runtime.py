@@ -16,6 +16,7 @@ from model.geometry.frame import RGBDFrame
 from model.geometry.network_feed import collate_arrays
 from model.geometry.preprocess import NetworkInput, PreprocessConfig, preprocess_frame
 from model.geometry.pyramid import Pyramid, TableWidths
+from model.localization import LocalizationConfig, LocalizationFormatError, read_localization
 from model.ranking import RankingConfig
 from service.runtime.config import RuntimeConfig
 from service.runtime.embedding import Embedding
@@ -81,6 +82,10 @@ class ModelRuntime:
         self._preprocess = self._read_preprocess_config()
         self._widths = self._read_table_widths()
         self._ranking = self._read_ranking()
+        try:
+            self._localization = read_localization(files.encoder.path.parent)
+        except LocalizationFormatError as err:
+            raise ModelFormatError(str(err)) from err
 
     @classmethod
     def from_dir(cls, path: Path, cfg: RuntimeConfig = DEFAULT_CONFIG) -> ModelRuntime:
@@ -125,6 +130,11 @@ class ModelRuntime:
     def ranking(self) -> RankingConfig:
         """How reranked candidates are ordered: the reranker score alone, or fused with the global cosine."""
         return self._ranking
+
+    @property
+    def localization(self) -> LocalizationConfig:
+        """The model folder's localization operating point (localization.json; defaults without one)."""
+        return self._localization
 
     @property
     def fingerprint(self) -> str:
