@@ -49,7 +49,19 @@ MAP = "bench"
 DATA = ROOT / ".." / "shared" / "data"
 QUERY_SEQUENCE = ("tum", DATA / "tum" / "rgbd_dataset_freiburg1_xyz_first10")
 INGEST_SEQUENCE = ("redwood", DATA / "icl_nuim" / "livingroom1_clean_micro")
-STAGES = ("decode", "preprocess", "embed", "search", "rerank", "fetch", "pose", "total")
+MAP_SEQUENCE = ("tum", DATA / "tum" / "rgbd_dataset_freiburg1_rpy")
+STAGES = (
+    "decode",
+    "preprocess",
+    "embed",
+    "search",
+    "rerank",
+    "fetch",
+    "keypoints",
+    "fetch_keypoints",
+    "pose",
+    "total",
+)
 
 
 def model_folder(arg: str | None, tmp: Path) -> tuple[Path, str]:
@@ -77,6 +89,8 @@ def build_map(store: Path, model: Path, frames: int, points: int, seed: int = 0,
         num_centres=runtime.num_centres,
         centre_dim=runtime.centre_dim,
         max_points=runtime.preprocess_config.num_points,
+        keypoint_bytes=32,
+        max_keypoints=runtime.localization.keypoints.max_keypoints,
     )
     started = time.perf_counter()
     mapstore = MapStore(store)
@@ -114,6 +128,7 @@ def latency(url: str, bodies: list[bytes], count: int) -> dict:
     client: list[float] = []
     stages: dict[str, list[float]] = {s: [] for s in STAGES}
     timings: list[dict[str, float]] = []
+    localized = 0
     with httpx.Client(base_url=url, timeout=120) as http:
         for body in bodies[:2]:  # warm-up: first requests pay for connection set-up and caches
             localize_once(http, body)
@@ -121,11 +136,14 @@ def latency(url: str, bodies: list[bytes], count: int) -> dict:
             ms, out = localize_once(http, bodies[i % len(bodies)])
             client.append(ms)
             timings.append(out["timing_ms"])
+            localized += out["status"] == "LOCALIZED"
             for stage in STAGES:
                 if stage in out["timing_ms"]:
                     stages[stage].append(out["timing_ms"][stage])
     return {
+        # The whole request as a keep-alive client sees it (the issue-14 target: p50 <= 60 ms).
         "client_ms": percentiles(client),
+        "localized_share": round(localized / max(count, 1), 3),
         "server_stage_ms": {s: percentiles(v) for s, v in stages.items()},
         # per request: decode + preprocess + embed + search + rerank, the issue-7 target's quantity
         "target_stages_ms": percentiles(target_stage_sums(timings)),
@@ -206,10 +224,29 @@ def ingest_rate(url: str, frames: list, batch: int) -> dict:
     }
 
 
+def ingest_map_sequence(url: str, frames: list, batch: int = 8) -> int:
+    """The real map frames (with keypoints) that the queries are verified against, over REST."""
+    stored = 0
+    with httpx.Client(base_url=url, timeout=300) as http:
+        for i in range(0, len(frames), batch):
+            out = http.post(
+                f"/v1/maps/{MAP}/frames", json={"frames": [frame_body(f) for f in frames[i : i + batch]]}
+            )
+            out.raise_for_status()
+            stored += out.json()["stored"]
+    return stored
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--frames", type=int, default=10_000, help="Synthetic frames in the map.")
     parser.add_argument("--points", type=int, default=3000, help="Stored points per synthetic frame.")
+    parser.add_argument(
+        "--map-frames",
+        type=int,
+        default=120,
+        help="Real TUM fr1/rpy frames (every 6th) ingested beside them.",
+    )
     parser.add_argument("--top-n", type=int, default=20)
     parser.add_argument("--queries", type=int, default=100, help="Sequential queries of the latency run.")
     parser.add_argument("--duration", type=float, default=30.0, help="Seconds per throughput run.")
@@ -249,12 +286,16 @@ def main() -> None:
         )
         ready_s = time.perf_counter() - started
         try:
+            # Real frames of the queries' room (TUM fr1/rpy, every 6th): the candidates that retrieval
+            # finds among the synthetic ones, so verification does its real work.
+            real = ingest_map_sequence(server.rest_url, source_frames(*MAP_SEQUENCE, args.map_frames, 6))
             load_before = os.getloadavg()
             result = {
                 "benchmark": "localize over REST",
                 "cpus": os.cpu_count(),
                 "model": model_source,
                 "map_frames": args.frames,
+                "real_map_frames": real,
                 "map_fill_s": round(fill_s, 2),
                 "server_ready_s": round(ready_s, 2),
                 "top_n": args.top_n,

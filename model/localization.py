@@ -31,6 +31,8 @@ from model.geometry.registration.keypoints import KeypointConfig, KeypointMatchC
 from model.geometry.registration.ransac import RansacConfig
 
 LOCALIZATION_FILE = "localization.json"
+MIN_INLIERS_FLOOR = 12
+MIN_FITNESS_FLOOR = 0.2
 
 
 class LocalizationFormatError(ValueError):
@@ -184,15 +186,21 @@ def choose_operating_point(
     wrong: np.ndarray,
     out_of_map: np.ndarray,
     max_wrong_rate: float = 0.01,
-    inlier_grid: tuple[int, ...] = tuple(range(6, 81, 2)),
-    fitness_grid: tuple[float, ...] = tuple(np.round(np.arange(0.0, 0.91, 0.05), 2)),
+    inlier_grid: tuple[int, ...] = tuple(range(MIN_INLIERS_FLOOR, 81, 2)),
+    fitness_grid: tuple[float, ...] = tuple(np.round(np.arange(MIN_FITNESS_FLOOR, 0.91, 0.05), 2)),
 ) -> tuple[KeypointDecision, dict[str, float]]:
     """The (min_inliers, min_fitness) that LOCALIZE the most correct in-map queries while at most
     `max_wrong_rate` of in-map queries get a wrong pose and no out-of-map query is accepted.
 
+    The grids start at floors the calibration never goes below (MIN_INLIERS_FLOOR, MIN_FITNESS_FLOOR):
+    a few dozen calibration queries cannot show a 1 % rate, and in repetitive rooms a dozen mutually
+    consistent 3D matches do occur by chance (measured on an unseen kitchen: ORB + RANSAC accepting
+    >= 12 inliers without a geometric check put 8 % of queries at a wrong pose), so an accepted pose
+    needs both the keypoint consensus and the ICP agreement of the whole clouds.
+
     inliers, fitness [N]: evidence of every calibration query (NaN fitness: no pose); correct, wrong
     [N] bool: in-map queries whose pose is right (within 10 cm / 10 deg) / wrong (> 25 cm or > 10 deg);
-    out_of_map [N] bool. Ties go to the stricter point (more inliers, then more fitness).
+    out_of_map [N] bool. Ties keep the least strict point.
     """
     inl = np.asarray(inliers, dtype=np.float64)
     fit = np.nan_to_num(np.asarray(fitness, dtype=np.float64), nan=-1.0)

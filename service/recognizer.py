@@ -81,6 +81,8 @@ class RecognizerConfig:
     # Threads lent to requests for the independent halves of their decode and preprocessing (0: none,
     # each request runs sequentially on its own worker thread).
     stage_threads: int = 0
+    # Verify candidates with RGB-D keypoints where the map stores them and the query has colour.
+    keypoints: bool = True
 
     @classmethod
     def from_settings(cls, settings: Settings) -> RecognizerConfig:
@@ -94,6 +96,7 @@ class RecognizerConfig:
             max_frames_per_request=settings.max_frames_per_request,
             limits=DecodeLimits(max_image_pixels=settings.max_image_pixels, max_points=settings.max_points),
             stage_threads=settings.worker_threads if settings.parallel_stages else 0,
+            keypoints=settings.keypoint_verification,
         )
 
 
@@ -562,7 +565,9 @@ class Recognizer:
         view = m.snapshot()
         # The keypoints are only needed for the pose; a helper thread extracts them while the main one
         # preprocesses and embeds (OpenCV releases the GIL).
-        want_keypoints = return_pose and view.has_keypoints and isinstance(decoded, RGBDFrame)
+        want_keypoints = (
+            return_pose and self.config.keypoints and view.has_keypoints and isinstance(decoded, RGBDFrame)
+        )
         pending_keypoints = None
         if want_keypoints and self._helpers is not None:
             pending_keypoints = self._helpers.submit(self._timed_keypoints, decoded)
@@ -608,6 +613,8 @@ class Recognizer:
                 watch.ms["keypoints"] = ms
                 if query_keypoints is None:
                     note = "the query has no colour image: verified with geometry only"
+            elif not self.config.keypoints:
+                note = "keypoint verification is off (keypoint_verification setting)"
             elif not view.has_keypoints:
                 note = "the map was stored without keypoints (re-ingest it to verify with keypoints)"
             else:

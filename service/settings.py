@@ -83,6 +83,11 @@ class Settings(BaseSettings):
     # The localization operating point belongs to the model folder (localization.json, calibrated on
     # real held-out sequences; model card, "Relocalization"). These settings override single values of
     # it; None (the default) keeps the model's.
+    keypoint_verification: bool = Field(
+        True,
+        description="Verify candidates with RGB-D keypoints where map and query have them (False: the "
+        "geometry-only centre pose everywhere).",
+    )
     verify_candidates: int | None = Field(
         None, ge=1, le=50, description="Reranked candidates verified with keypoints (None: the model's)."
     )

@@ -27,11 +27,60 @@ def _fail(error: Exception) -> typer.Exit:
     return typer.Exit(code=2)
 
 
+def _evaluate_served(
+    scenes: list[str],
+    negatives: list[str],
+    model_dir: Path | None,
+    calibrate_on: list[str],
+    out: Path,
+    write_calibration: bool,
+    map_every: int,
+    query_offset: int,
+    query_every: int,
+) -> None:
+    import shlex
+    import sys
+
+    from model.data.errors import DatasetFormatError, UnknownSourceError
+    from model.localization import LocalizationFormatError
+    from service.reloc_eval import Protocol, SceneSpec, SceneSpecError, evaluate_relocalization, report_table
+    from service.runtime import ModelLoadError
+    from service.settings import shipped_model_dir
+
+    try:
+        specs = [SceneSpec.parse(s) for s in scenes]
+        negs = [SceneSpec._source(n) for n in negatives]
+        proto = Protocol(map_every=map_every, query_offset=query_offset, query_every=query_every)
+        report = evaluate_relocalization(
+            Path(model_dir) if model_dir else shipped_model_dir(),
+            specs,
+            out,
+            calibrate_on=calibrate_on,
+            negatives=negs,
+            proto=proto,
+            write_calibration=write_calibration,
+            command="placerec " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
+            progress=lambda line: typer.echo(line, err=True),
+        )
+    except (
+        SceneSpecError,
+        UnknownSourceError,
+        DatasetFormatError,
+        FileNotFoundError,
+        NotADirectoryError,
+        LocalizationFormatError,
+        ModelLoadError,
+    ) as error:
+        raise _fail(error) from None
+    typer.echo(report_table(report))
+    typer.echo(f"wrote {out / 'report.json'}")
+
+
 def evaluate(
     data: Annotated[
-        list[Path],
+        list[Path] | None,
         typer.Option("--data", help="Dataset folder whose --split scenes are queried (repeatable)."),
-    ],
+    ] = None,
     checkpoint: Annotated[
         Path, typer.Option(help="Checkpoint (default: the shipped model/weights/cpu).")
     ] = DEFAULT_CHECKPOINT,
@@ -89,8 +138,52 @@ def evaluate(
         ),
     ] = "local",
     global_weight: GlobalWeight = 0.5,
+    scene: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="With --pose: relocalization of the served pipeline (exported model, no torch) on a real "
+            "sequence, NAME=SOURCE:PATH (map every --map-every-th frame, queries --query-offset later) or "
+            "NAME=SOURCE:MAP_PATH+SOURCE:QUERY_PATH (repeatable; see service/reloc_eval.py). "
+            "--calibrate-on then names scenes."
+        ),
+    ] = None,
+    negatives: Annotated[
+        list[str] | None,
+        typer.Option(help="With --scene: SOURCE:PATH of another place, queried as out-of-map (repeatable)."),
+    ] = None,
+    model_dir: Annotated[
+        Path | None, typer.Option(help="With --scene: the exported model folder (default: the shipped one).")
+    ] = None,
+    write_calibration: Annotated[
+        bool,
+        typer.Option(
+            help="With --scene and --calibrate-on: write the operating point into the model folder."
+        ),
+    ] = False,
+    map_every: Annotated[int, typer.Option(min=2, help="With --scene: map every N-th frame.")] = 6,
+    query_offset: Annotated[int, typer.Option(min=1, help="With --scene: queries N frames after each.")] = 3,
+    query_every: Annotated[
+        int, typer.Option(min=1, help="With --scene: every N-th frame of a separate query sequence.")
+    ] = 1,
 ) -> None:
     """Evaluate: export predictions, then Recall@K (strict and loose GT), chance, timings, plot."""
+    if scene:
+        if not pose:
+            raise _fail(ValueError("--scene needs --pose (relocalization of the served pipeline)"))
+        _evaluate_served(
+            scene,
+            negatives or [],
+            model_dir,
+            [str(c) for c in calibrate_on or []],
+            out,
+            write_calibration,
+            map_every,
+            query_offset,
+            query_every,
+        )
+        return
+    if not data:
+        raise _fail(ValueError("give --data (a dataset folder), or --pose with --scene"))
     from model.checkpoint import CheckpointError, read_checkpoint
     from model.config_json import config_to_dict
     from model.evaluation.evaluate import EvalConfig
