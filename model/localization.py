@@ -33,6 +33,8 @@ from model.geometry.registration.ransac import RansacConfig
 LOCALIZATION_FILE = "localization.json"
 MIN_INLIERS_FLOOR = 12
 MIN_FITNESS_FLOOR = 0.2
+# An operating point no evidence reaches (calibration found no safe one).
+NOTHING_INLIERS = 1_000_000
 
 
 class LocalizationFormatError(ValueError):
@@ -46,6 +48,22 @@ class KeypointDecision:
     min_inliers: int = 30
     min_inlier_ratio: float | None = None
     min_fitness: float | None = 0.5
+
+    def __post_init__(self) -> None:
+        if (
+            isinstance(self.min_inliers, bool)
+            or not isinstance(self.min_inliers, int)
+            or self.min_inliers < 3
+        ):
+            raise ValueError(f"keypoint_decision.min_inliers must be an int >= 3, got {self.min_inliers!r}")
+        for name in ("min_inlier_ratio", "min_fitness"):
+            value = getattr(self, name)
+            if value is not None and (
+                isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value <= 1
+            ):
+                raise ValueError(
+                    f"keypoint_decision.{name} must be None or a number in [0, 1], got {value!r}"
+                )
 
     def accepts(self, inliers: int, inlier_ratio: float, fitness: float) -> tuple[bool, tuple[str, ...]]:
         """(accepted, the failed criteria as text)."""
@@ -79,6 +97,11 @@ class ConfidenceModel:
     """
 
     coefficients: tuple[float, float, float, float] = (-9.0, 2.0, 0.0, 3.0)
+
+    def __post_init__(self) -> None:
+        c = self.coefficients
+        if len(c) != 4 or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in c):
+            raise ValueError(f"confidence.coefficients must be 4 finite numbers, got {c!r}")
 
     @staticmethod
     def features(inliers: np.ndarray, ratio: np.ndarray, fitness: np.ndarray) -> np.ndarray:
@@ -131,7 +154,7 @@ class LocalizationConfig:
                 verification=VerificationConfig(**ver),
                 keypoint_decision=KeypointDecision(**data.get("keypoint_decision", {})),
                 centre_decision=CentreDecision(**data.get("centre_decision", {})),
-                confidence=ConfidenceModel(tuple(float(c) for c in conf.get("coefficients", (-9.0, 2.0, 0.0, 3.0)))),  # type: ignore[arg-type]
+                confidence=ConfidenceModel(tuple(conf.get("coefficients", ConfidenceModel.coefficients))),  # type: ignore[arg-type]
                 calibration=dict(data.get("calibration", {})),
             )
         except (TypeError, ValueError, AttributeError) as exc:
@@ -226,5 +249,6 @@ def choose_operating_point(
                     "out_of_map_queries": float((~in_map).sum()),
                 }
     if best is None:
-        return KeypointDecision(min_inliers=max(inlier_grid), min_fitness=max(fitness_grid)), {}
+        # No point of the grid keeps the out-of-map and wrong answers out: LOCALIZE nothing.
+        return KeypointDecision(min_inliers=NOTHING_INLIERS, min_fitness=1.0), {"feasible": 0.0}
     return KeypointDecision(min_inliers=int(best[1]), min_fitness=best[2]), stats

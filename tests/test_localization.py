@@ -332,11 +332,6 @@ def test_an_out_of_map_query_with_strong_evidence_raises_the_thresholds_above_it
     assert not (_accepted(decision, rows) & rows["out_of_map"]).any()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: with no feasible grid point choose_operating_point returns the strictest grid point, "
-    "which was rejected because it accepts an out-of-map (or too many wrong) queries",
-)
 def test_without_a_feasible_point_nothing_out_of_map_is_accepted() -> None:
     rows = {
         "inliers": np.array([100.0, 90.0, 200.0]),
@@ -346,15 +341,10 @@ def test_without_a_feasible_point_nothing_out_of_map_is_accepted() -> None:
         "out_of_map": np.array([False, False, True]),
     }
     decision, stats = choose_operating_point(**rows)
-    assert stats == {}
-    assert not (_accepted(decision, rows) & rows["out_of_map"]).any()
+    assert stats == {"feasible": 0.0}
+    assert not _accepted(decision, rows).any()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: from_dict does not check the decision/confidence values, so a bad file loads and fails "
-    "later (TypeError / ValueError at localize time) instead of raising LocalizationFormatError",
-)
 @pytest.mark.parametrize(
     "section",
     [

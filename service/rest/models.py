@@ -202,7 +202,9 @@ class LocalizeOut(BaseModel):
     matches: list[MatchOut]
     pose: Pose16 | None = Field(None, description="Estimated query camera->map pose, when available.")
     pose_confidence: float | None = Field(None, description="In [0, 1]; None without a pose.")
-    inliers: int | None = Field(None, description="RANSAC inliers among the centre matches.")
+    inliers: int | None = Field(
+        None, description="RANSAC inliers of the pose (keypoint or centre matches, see evidence.method)."
+    )
     pose_candidate: str | None = Field(None, description="The match the pose was registered against.")
     reasons: list[str] = Field(default_factory=list, description="Why NOT_LOCALIZED: the failed criteria.")
     map_version: int
