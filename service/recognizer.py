@@ -672,7 +672,12 @@ class Recognizer:
             map_version=view.version,
             timing_ms=timing,
             pose=None if pose is None else pose.pose,
-            pose_confidence=None if pose is None or pose.pose is None else pose.confidence,
+            # Only the keypoint method's confidence is calibrated (a probability); the centre pose has none.
+            pose_confidence=(
+                pose.confidence
+                if pose is not None and pose.pose is not None and pose.method == "keypoints"
+                else None
+            ),
             inliers=None if pose is None else pose.inliers,
             pose_candidate=None if pose is None else pose.candidate,
             reasons=list(reasons),

@@ -201,7 +201,12 @@ class LocalizeOut(BaseModel):
     status: Literal["LOCALIZED", "NOT_LOCALIZED"]
     matches: list[MatchOut]
     pose: Pose16 | None = Field(None, description="Estimated query camera->map pose, when available.")
-    pose_confidence: float | None = Field(None, description="In [0, 1]; None without a pose.")
+    pose_confidence: float | None = Field(
+        None,
+        description="Calibrated probability that the pose is within 10 cm / 10 degrees of the truth (keypoint "
+        "verification; the model folder's localization.json, model card); None without a pose and for the "
+        "geometry-only (centres) method, whose confidence is not calibrated.",
+    )
     inliers: int | None = Field(
         None, description="RANSAC inliers of the pose (keypoint or centre matches, see evidence.method)."
     )
