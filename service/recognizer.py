@@ -392,12 +392,18 @@ class Recognizer:
         except RuntimeInputError as exc:
             raise InvalidInput(str(exc), "frame") from exc
 
-    def _keypoints(self, decoded: RGBDFrame | DecodedPoints) -> FrameKeypoints | None:
-        """The frame's RGB-D keypoints; None for a point cloud or a frame without colour."""
+    def _keypoints(
+        self, decoded: RGBDFrame | DecodedPoints, budget: int | None = None
+    ) -> FrameKeypoints | None:
+        """The frame's RGB-D keypoints; None for a point cloud or a frame without colour. `budget`: the
+        map's keypoints per frame, fixed when it was created (a later localization.json may differ)."""
         if not isinstance(decoded, RGBDFrame) or decoded.color is None:
             return None
+        cfg = self.runtime.localization.keypoints
+        if budget is not None and budget < cfg.max_keypoints:
+            cfg = replace(cfg, max_keypoints=budget)
         try:
-            return frame_keypoints(decoded, self.runtime.localization.keypoints)
+            return frame_keypoints(decoded, cfg)
         except GeometryError as exc:
             raise InvalidInput(f"color: {exc}", "color") from exc
 
@@ -478,7 +484,7 @@ class Recognizer:
                 keypoints = None
                 if with_keypoints:
                     with watch.stage("keypoints"):
-                        keypoints = self._keypoints(decoded)
+                        keypoints = self._keypoints(decoded, m.config.max_keypoints)
             except _FRAME_ERRORS as exc:
                 outcomes[i] = IngestOutcome(frame.frame_id, False, exc.message, exc.field)
                 continue

@@ -316,6 +316,13 @@ def summarize(answers: list[Answer]) -> dict[str, Any]:
             "out_of_map_queries": len(outm),
             "out_of_map_localized": (sum(a.localized for a in outm) / len(outm)) if outm else None,
             "median_ms": {k: float(np.median([a.timing_ms.get(k, 0.0) for a in inm])) for k in stages},
+            # How pose_confidence reads: its mean over the LOCALIZED answers vs their share within 10 cm / 10 deg.
+            "mean_confidence_localized": float(np.mean([a.confidence for a in inm if a.localized]))
+            if any(a.localized for a in inm)
+            else None,
+            "accuracy_localized": float(np.mean([within(a, *WITHIN[1]) for a in inm if a.localized]))
+            if any(a.localized for a in inm)
+            else None,
         }
         out.setdefault(scene, {})[method] = entry
     return out

@@ -4,9 +4,7 @@ keypoints are, a map created without keypoints (as maps made before keypoints ex
 frame in a keypoint map.
 
 In-process REST app (the route code of `placerec serve`) over the SHIPPED model, whose verification
-outcomes mean something (skipped without it), and real TUM fr3/teddy frames from the shared data. Two
-tests are strict xfails documenting bugs found while writing these (see their reasons).
-"""
+outcomes mean something (skipped without it), and real TUM fr3/teddy frames from the shared data."""
 
 from __future__ import annotations
 
@@ -323,20 +321,13 @@ def test_a_points_frame_goes_into_a_keypoint_map(client, teddy, store) -> None:
     assert cloud_out["evidence"]["method"] == "centres" and "point cloud" in cloud_out["evidence"]["note"]
 
 
-# known bugs --------------------------------------------------------------------------------------
+# edge cases found while writing these --------------------------------------------------------------------------------------
 def _png(array: np.ndarray) -> str:
     buffer = io.BytesIO()
     Image.fromarray(array).save(buffer, format="PNG")
     return base64.b64encode(buffer.getvalue()).decode()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason="bug: a colour image with a side of 1 pixel reaches cv2.resize(image_scale=0.75) in "
-    "model/geometry/registration/keypoints.py extract_keypoints, whose cv2.error is no GeometryError, so "
-    "localize and ingest answer 500 instead of 422 or an answer without keypoints",
-)
 @pytest.mark.parametrize("size", [(1, 1), (640, 1), (1, 480)], ids=["1x1", "640x1", "1x480"])
 def test_a_degenerate_colour_image_is_no_server_error(client, ingested, query, teddy, size) -> None:
     body, _ = query
@@ -349,14 +340,6 @@ def test_a_degenerate_colour_image_is_no_server_error(client, ingested, query, t
     assert response.status_code < 500, response.text
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason="bug: the keypoint budget of a map is fixed at creation (MapConfig.max_keypoints from the model "
-    "folder's localization.json then) but extraction uses the folder's current keypoints.max_keypoints "
-    "(same fingerprint): after a localization.json raising it, every textured frame is rejected with "
-    "'N keypoints, the map allows 600'",
-)
 def test_a_map_made_before_a_new_localization_file_still_ingests(
     trained_model, teddy, tmp_path: Path
 ) -> None:

@@ -38,6 +38,8 @@ from model.geometry.rgbd import depth_to_metres
 
 #: Bytes per ORB descriptor (256 bits).
 ORB_BYTES = 32
+#: Images with a shorter side (after image_scale) have no room for ORB's 31-pixel patch.
+MIN_IMAGE_SIDE = 32
 
 
 @dataclass(frozen=True)
@@ -150,9 +152,17 @@ def extract_keypoints(
     import cv2
 
     grey = _grey(color)
-    if cfg.image_scale != 1.0:
-        grey = cv2.resize(grey, None, fx=cfg.image_scale, fy=cfg.image_scale, interpolation=cv2.INTER_AREA)
-    keypoints, descriptors = _orb(cfg).detectAndCompute(grey, None)
+    if min(grey.shape) * cfg.image_scale < MIN_IMAGE_SIDE:
+        # Smaller than ORB's descriptor patch: nothing can be detected (and resizing would fail).
+        return FrameKeypoints.empty()
+    try:
+        if cfg.image_scale != 1.0:
+            grey = cv2.resize(
+                grey, None, fx=cfg.image_scale, fy=cfg.image_scale, interpolation=cv2.INTER_AREA
+            )
+        keypoints, descriptors = _orb(cfg).detectAndCompute(grey, None)
+    except cv2.error as exc:
+        raise GeometryError(f"keypoint detection failed on a {color.shape} colour image: {exc}") from exc
     if descriptors is None or not keypoints:
         return FrameKeypoints.empty()
     pts = np.array([kp.pt for kp in keypoints], dtype=np.float64)
@@ -181,7 +191,9 @@ def frame_keypoints(frame: RGBDFrame, cfg: KeypointConfig | None = None) -> Fram
     """extract_keypoints of an RGBDFrame (its depth in metres, its depth intrinsics; none without colour)."""
     if frame.color is None:
         return FrameKeypoints.empty()
-    return extract_keypoints(frame.color, depth_to_metres(frame.depth, frame.depth_scale), frame.intrinsics, cfg)
+    return extract_keypoints(
+        frame.color, depth_to_metres(frame.depth, frame.depth_scale), frame.intrinsics, cfg
+    )
 
 
 def _window_depth(depth: np.ndarray, u: np.ndarray, v: np.ndarray, cfg: KeypointConfig) -> np.ndarray:
