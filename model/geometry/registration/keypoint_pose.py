@@ -42,9 +42,11 @@ from model.geometry.registration.rigid import rotation_angle_deg
 class VerificationConfig:
     """Keypoint verification settings (distances in metres).
 
-    candidates: reranked candidates whose keypoints are matched (the cheap step).
+    candidates: reranked candidates whose keypoints are matched (the cheap step: against every
+        ``count_stride``-th query keypoint).
     hypotheses: of those, the ones with the most matches that get RANSAC (a runner-up only with at
-        least ``runner_up_share`` of the leader's matches).
+        least ``runner_up_share`` of the leader's matches, and only while the leader is not decisive:
+        ``decisive_inliers`` inliers at an inlier ratio of at least 0.5).
     min_matches: fewer matches than this and a candidate gets no RANSAC (a handful fits anything).
     refine: run ICP on the best hypothesis (False: the RANSAC pose, no ICP evidence).
     keep_refined_within: see the module docstring.
@@ -63,11 +65,13 @@ class VerificationConfig:
         default_factory=lambda: ICPConfig(
             max_correspondence_distance=0.05,
             initial_correspondence_distance=0.05,
-            max_points=300,
-            max_iterations=4,
+            max_points=250,
+            max_iterations=2,
         )
     )
     runner_up_share: float = 0.5
+    count_stride: int = 2
+    decisive_inliers: int = 60
     keep_refined_within: float = 1.5
     agree_translation: float = 0.1
     agree_rotation_deg: float = 5.0
@@ -75,8 +79,8 @@ class VerificationConfig:
     def __post_init__(self) -> None:
         if self.candidates < 1 or not 1 <= self.hypotheses <= self.candidates:
             raise ValueError("need candidates >= 1 and 1 <= hypotheses <= candidates")
-        if self.min_matches < 3 or self.keep_refined_within < 1:
-            raise ValueError("need min_matches >= 3 and keep_refined_within >= 1")
+        if self.min_matches < 3 or self.keep_refined_within < 1 or self.count_stride < 1:
+            raise ValueError("need min_matches >= 3, keep_refined_within >= 1 and count_stride >= 1")
 
 
 @dataclass(frozen=True, eq=False)
@@ -167,16 +171,27 @@ def verify_candidates(
     start = time.perf_counter()
     chosen = list(candidates[: cfg.candidates])
     matcher = QueryMatcher(query_descriptors, cfg.match)
-    pairs = [matcher.match(c.descriptors) for c in chosen]
-    counts = [len(q) for q, _ in pairs]
-    timing["match"] = (time.perf_counter() - start) * 1e3
-    start = time.perf_counter()
+    # Counting (which candidates deserve RANSAC) uses every `count_stride`-th query keypoint: the counts
+    # rank the candidates alike at a fraction of the cost; the hypotheses are then matched in full.
+    counter = (
+        matcher if cfg.count_stride == 1 else QueryMatcher(query_descriptors[:: cfg.count_stride], cfg.match)
+    )
+    counts = [len(counter.match(c.descriptors)[0]) for c in chosen]
     outcomes = [CandidateVerification(i, n) for i, n in enumerate(counts)]
     ranked = sorted(range(len(chosen)), key=lambda i: -counts[i])[: cfg.hypotheses]
     # A runner-up with far fewer matches than the leader rarely has more inliers: not worth a RANSAC.
     ranked = [i for i in ranked if counts[i] >= cfg.runner_up_share * counts[ranked[0]]]
+    pairs: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    for i in ranked:
+        pairs[i] = matcher.match(chosen[i].descriptors)
+        counts[i] = len(pairs[i][0])
+    timing["match"] = (time.perf_counter() - start) * 1e3
+    start = time.perf_counter()
     masks: dict[int, np.ndarray] = {}
     for i in ranked:
+        done = [o for o in outcomes if o.pose is not None]
+        if done and done[0].inliers >= cfg.decisive_inliers and done[0].inlier_ratio >= 0.5:
+            break  # the leader is verified beyond doubt: a runner-up cannot change the answer's quality
         if counts[i] < cfg.min_matches:
             outcomes[i] = CandidateVerification(
                 i, counts[i], failure=f"{counts[i]} keypoint matches (need {cfg.min_matches})"

@@ -21,9 +21,10 @@ baseline, mostly on depth edges (which the spread test drops) and in the same di
 of the rig; map and query frames share that bias, so the relative pose absorbs most of it, and the
 ICP refinement on the depth points (which have no such error) removes what remains.
 
-Matching (``match_keypoints``): exact Hamming nearest neighbours (FAISS ``IndexBinaryFlat``: ~3 ms
-for 1000 x 1000 descriptors on one core, 4-5x faster than OpenCV's brute-force matcher here), Lowe's
-ratio test and an absolute distance gate.
+Matching (``match_keypoints``): exact Hamming two nearest neighbours with FAISS ``IndexBinaryFlat``
+(1.9 ms for 600 x 600 descriptors on one core here, 5x faster than OpenCV 5's brute-force matcher; a
+register-blocked popcount kernel of our own measured 2.1 ms, so none is kept), Lowe's ratio test and
+an absolute distance gate.
 """
 
 from __future__ import annotations
@@ -60,7 +61,7 @@ class KeypointConfig:
     max_keypoints: int = 600
     image_scale: float = 0.75
     fast_threshold: int = 20
-    levels: int = 8
+    levels: int = 6
     scale_factor: float = 1.2
     depth_window: int = 3
     max_depth_spread: float = 0.03
@@ -158,7 +159,7 @@ def extract_keypoints(
     try:
         if cfg.image_scale != 1.0:
             grey = cv2.resize(
-                grey, None, fx=cfg.image_scale, fy=cfg.image_scale, interpolation=cv2.INTER_AREA
+                grey, None, fx=cfg.image_scale, fy=cfg.image_scale, interpolation=cv2.INTER_LINEAR
             )
         keypoints, descriptors = _orb(cfg).detectAndCompute(grey, None)
     except cv2.error as exc:
@@ -207,15 +208,20 @@ def _window_depth(depth: np.ndarray, u: np.ndarray, v: np.ndarray, cfg: Keypoint
     cols = np.clip(ui[:, None, None] + offsets[None, None, :], 0, w - 1)
     win = depth[rows, cols].reshape(len(u), -1).astype(np.float32)
     win[~((win >= cfg.min_depth) & (win <= cfg.max_depth))] = np.nan
-    valid = np.isfinite(win).any(axis=1)
+    # Sorting puts NaN last, so the valid depths of each row are its first `count` entries: their
+    # (lower) median and spread without nanmedian's per-row machinery (3x faster here).
+    win.sort(axis=1)
+    count = np.isfinite(win).sum(axis=1)
     z = np.full(len(u), np.nan, dtype=np.float32)
+    valid = count > 0
     if valid.any():
-        sub = win[valid]
-        med = np.nanmedian(sub, axis=1)
-        spread = np.nanmax(sub, axis=1) - np.nanmin(sub, axis=1)
+        rows_v = np.nonzero(valid)[0]
+        n = count[valid]
+        med = win[rows_v, (n - 1) // 2]
+        spread = win[rows_v, n - 1] - win[rows_v, 0]
         edge = spread > np.maximum(cfg.max_depth_spread, cfg.relative_spread * med)
         med[edge] = np.nan
-        z[valid] = med
+        z[rows_v] = med
     return z
 
 
@@ -235,13 +241,13 @@ class QueryMatcher:
     """The query's descriptors indexed once, matched against any number of candidates' descriptors."""
 
     def __init__(self, descriptors: np.ndarray, cfg: KeypointMatchConfig | None = None) -> None:
-        import faiss
-
         self.cfg = KeypointMatchConfig() if cfg is None else cfg
         desc = np.ascontiguousarray(descriptors, dtype=np.uint8)
         if desc.ndim != 2 or desc.shape[1] != ORB_BYTES:
             raise GeometryError(f"descriptors must be [K x {ORB_BYTES}] uint8, got {desc.shape}")
         self.count = desc.shape[0]
+        import faiss
+
         self._index = faiss.IndexBinaryFlat(ORB_BYTES * 8)
         if self.count:
             self._index.add(desc)

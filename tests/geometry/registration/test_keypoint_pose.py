@@ -176,9 +176,22 @@ def test_icp_that_agrees_with_the_keypoints_is_kept(scene: dict) -> None:
 @pytest.mark.data
 def test_two_right_candidates_agree(scene: dict) -> None:
     query = scene["query"]
-    result = query.verify([scene["right"], scene["second"], scene["decoys"][0]])
+    # Both right candidates get a RANSAC when the leader is never decisive.
+    cfg = VerificationConfig(decisive_inliers=1_000_000)
+    result = query.verify([scene["right"], scene["second"], scene["decoys"][0]], cfg)
     assert result.best in (0, 1)
     assert result.agreeing == 2
+    assert _within(result.pose, query.frame.pose, 0.05, 5.0)
+
+
+@pytest.mark.data
+def test_a_decisive_leader_spares_the_runner_up_its_ransac(scene: dict) -> None:
+    query = scene["query"]
+    result = query.verify(
+        [scene["right"], scene["second"], scene["decoys"][0]], VerificationConfig(decisive_inliers=20)
+    )
+    assert result.inliers >= 20 and result.agreeing == 1
+    assert sum(c.pose is not None for c in result.per_candidate) == 1
     assert _within(result.pose, query.frame.pose, 0.05, 5.0)
 
 
