@@ -10,8 +10,8 @@ queries are the frames ``query_offset`` (3) after each map frame, so no query is
 (every ``query_every``-th frame; e.g. TUM fr1/xyz against fr1/rpy, which share their world frame).
 Only queries that overlap some map frame by more than ``min_overlap`` (30 %) of their ground-truth
 voxels count (model.geometry.overlap.coverage, 5 cm world voxels). Out-of-map queries: every scene's
-map is also queried with up to ``max_out_of_map`` queries of every other scene (and of the
-``--negatives`` sequences), which must never be LOCALIZED.
+map is also queried with up to ``max_out_of_map`` queries of every scene of another place (scenes that
+map the same sequence are one place) and of the ``--negatives`` sequences; they must never be LOCALIZED.
 
 Methods, side by side on the same queries and candidates:
   served       keypoint verification + ICP refinement (the service's default)
@@ -367,6 +367,10 @@ def calibrate(
     )
 
 
+def _place(spec: SceneSpec) -> str:
+    return str(Path(spec.map_source[1]).resolve())
+
+
 def _localize_all(
     scenes: dict[str, _Scene],
     recognizers: dict[str, Any],
@@ -383,7 +387,13 @@ def _localize_all(
                 answers.append(_answer(name, name, q, method, True, result))
             if method == "oracle":
                 continue
-            others = [f for o, s in scenes.items() if o != name for f in s.queries[: proto.max_out_of_map]]
+            # Scenes that map the same sequence are the same place (e.g. fr1/xyz queried against fr1/rpy).
+            others = [
+                f
+                for o, s in scenes.items()
+                if o != name and _place(s.spec) != _place(scene.spec)
+                for f in s.queries[: proto.max_out_of_map]
+            ]
             for q in others + negatives:
                 result = rec.localize(name, _frame_input(q, with_pose=False))
                 answers.append(_answer(name, name, q, method, False, result))

@@ -66,7 +66,7 @@ class VerificationConfig:
             max_correspondence_distance=0.05,
             initial_correspondence_distance=0.05,
             max_points=250,
-            max_iterations=2,
+            max_iterations=4,
         )
     )
     runner_up_share: float = 0.5

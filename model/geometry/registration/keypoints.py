@@ -61,7 +61,7 @@ class KeypointConfig:
     max_keypoints: int = 600
     image_scale: float = 0.75
     fast_threshold: int = 20
-    levels: int = 6
+    levels: int = 8
     scale_factor: float = 1.2
     depth_window: int = 3
     max_depth_spread: float = 0.03
