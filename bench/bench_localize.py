@@ -1,10 +1,12 @@
 """Localize over REST: `python bench/bench_localize.py [--frames 10000] [--duration 30] [--clients 1,2,4]`.
 
 Builds a map of `--frames` synthetic records (random unit descriptors and centres at the model's shapes,
-`--points` stored points each, written straight into the store: search and the CSCC rerank of N
-candidates cost what they cost on a real map of that size), starts `placerec serve` on it (127.0.0.1,
-free ports, `--workers` recognizer threads, `--threads` ONNX threads per inference (1), each request's
-decode and preprocessing on two threads unless `--sequential-stages`) and queries it over REST with
+`--points` stored points and 600 random keypoints each, written straight into the store: search and
+the CSCC rerank of N candidates cost what they cost on a real map of that size), starts `placerec serve`
+on it (127.0.0.1, free ports, `--workers` recognizer threads, `--threads` ONNX threads per inference
+(1), each request's decode and preprocessing on two threads unless `--sequential-stages`), ingests
+`--map-frames` real TUM fr1/rpy frames (every 6th) over REST (the candidates retrieval finds, so the
+keypoint verification does its real work; `localized_share` says how often it succeeds) and queries it over REST with
 real frames (TUM fr1/xyz from ../shared/data, encoded as a client sends them: depth 16-bit PNG, colour
 JPEG, base64 JSON), top_n = `--top-n` (20):
 
