@@ -43,6 +43,22 @@ def shipped_model_dir() -> Path | None:
     return path if (path / "encoder.onnx").is_file() and (path / "reranker.onnx").is_file() else None
 
 
+@pytest.fixture(scope="session")
+def trained_model(shipped_model_dir: Path | None) -> Path:
+    """The shipped model's folder, or skip: tests whose outcome depends on trained weights."""
+    if shipped_model_dir is None:
+        pytest.skip("the shipped model (model/weights/cpu encoder.onnx + reranker.onnx) is not present")
+    return shipped_model_dir
+
+
+@pytest.fixture(scope="session")
+def teddy(shared_data: Path):
+    """TUM fr3/teddy (a place no model was trained on), from the shared data."""
+    from model.data.sources import open_source
+
+    return open_source("tum", shared_data / "tum/rgbd_dataset_freiburg3_teddy_first200")
+
+
 @pytest.fixture()
 def make_app(model_dir: Path, tmp_path: Path):
     """A factory of in-process REST apps over a fresh store: ``with make_app(**settings) as client``."""

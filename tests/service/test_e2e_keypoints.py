@@ -50,20 +50,6 @@ EVIDENCE_KEYS = {
 
 
 @pytest.fixture(scope="module")
-def trained_model(shipped_model_dir: Path | None) -> Path:
-    if shipped_model_dir is None:
-        pytest.skip("the shipped model (model/weights/cpu encoder.onnx + reranker.onnx) is not present")
-    return shipped_model_dir
-
-
-@pytest.fixture(scope="module")
-def teddy(shared_data: Path):
-    from model.data.sources import open_source
-
-    return open_source("tum", shared_data / SEQUENCE)
-
-
-@pytest.fixture(scope="module")
 def map_ids(teddy) -> set[str]:
     return {teddy.frame_ids[i] for i in MAP_FRAMES}
 

@@ -23,25 +23,10 @@ from wire_frames import frame_body, jpeg, png16, query_of
 
 pytestmark = [pytest.mark.slow, pytest.mark.data]
 
-SEQUENCE = "tum/rgbd_dataset_freiburg3_teddy_first200"
 MAP_FRAMES = list(range(0, 60, 6))  # 10 frames: 0, 6, ..., 54
 QUERY = 45  # held out, 3 frames after map frame 42
 MAX_METRES, MAX_DEGREES = 0.10, 10.0
 OLD_MAP = "old"  # created as a map without keypoints (keypoint_bytes = 0) before the app opens the store
-
-
-@pytest.fixture(scope="module")
-def trained_model(shipped_model_dir: Path | None) -> Path:
-    if shipped_model_dir is None:
-        pytest.skip("the shipped model (model/weights/cpu encoder.onnx + reranker.onnx) is not present")
-    return shipped_model_dir
-
-
-@pytest.fixture(scope="module")
-def teddy(shared_data: Path):
-    from model.data.sources import open_source
-
-    return open_source("tum", shared_data / SEQUENCE)
 
 
 def _service_map_config(model: Path, **changes: object):
