@@ -28,6 +28,11 @@ from model.variants import VARIANTS, get_variant
 from service.runtime import ModelRuntime
 
 TOLERANCE = 1e-4
+# Centre rows: deeper than the descriptor (the attention variant adds a softmax over the centres and a
+# second aggregation), so ONNX Runtime's fused float32 kernels and torch's differ by up to ~1.1e-4 on some
+# CPUs (measured on a host whose BLAS kernel differs from the one the suite was written on). What users see
+# of the centres is the rerank score, which is checked below at TOLERANCE.
+CENTRE_TOLERANCE = 3e-4
 FAST = sorted(name for name in VARIANTS if name != "paper")
 
 
@@ -104,7 +109,7 @@ def test_encoder_and_reranker_match_torch_on_real_frames(exported, real_frames) 
         # into (near_tie_centres); an export error would show in other rows, or in many.
         row_diff = np.abs(emb.centres - want.centres[i].numpy()).max(axis=1)
         assert emb.centres.shape == tuple(want.centres.shape[1:]) and emb.centres.dtype == np.float32
-        differing = set(np.flatnonzero(row_diff >= TOLERANCE).tolist())
+        differing = set(np.flatnonzero(row_diff >= CENTRE_TOLERANCE).tolist())
         assert differing <= ties[i], (i, sorted(differing - ties[i]), float(row_diff.max()))
         assert len(differing) <= 4, (i, sorted(differing))
     # Batch 1 (the exporter traced 2) gives the same as the batch of 3.

@@ -75,13 +75,33 @@ def test_fps_equals_the_numpy_loop(total: int, n: int) -> None:
     np.testing.assert_array_equal(fast, slow)
 
 
+def _fps_radii(xyz: np.ndarray, chosen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For each step of an FPS sequence: the chosen point's distance to those chosen before it, and the
+    largest such distance over all points (equal for a valid farthest-point choice)."""
+    pts = xyz.astype(np.float64)
+    nearest = np.linalg.norm(pts - pts[chosen[0]], axis=1)
+    radii, best = [], []
+    for i in chosen[1:]:
+        radii.append(nearest[i])
+        best.append(nearest.max())
+        nearest = np.minimum(nearest, np.linalg.norm(pts - pts[i], axis=1))
+    return np.array(radii), np.array(best)
+
+
 @compiled
 def test_fps_with_repeated_points_equals_the_numpy_loop() -> None:
+    # A lattice ties many distances exactly; the float32 rounding of the two paths (which depends on the
+    # CPU's BLAS kernel) may break a tie either way, after which the sequences part. Both must be valid
+    # farthest-point sequences (each choice as far as the farthest point, up to a few float32 ulps) from
+    # the same start.
     xyz = _lattice_with_repeats(1)
     fast = farthest_point_sampling(xyz, 300)
     with fastgeom.numpy_only():
         slow = farthest_point_sampling(xyz, 300)
-    np.testing.assert_array_equal(fast, slow)
+    assert fast[0] == slow[0] and len(set(fast.tolist())) == len(fast)
+    for seq in (fast, slow):
+        radii, best = _fps_radii(xyz, seq)
+        np.testing.assert_allclose(radii, best, rtol=0, atol=1e-5)
 
 
 @compiled

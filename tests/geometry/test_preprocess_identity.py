@@ -107,13 +107,30 @@ def compute_case(name: str, shared: Path | None) -> tuple[NetworkInput, dict[str
     return preprocess_points(xyz, rgb, PreprocessConfig()), {"input_xyz": xyz, "input_rgb": rgb}
 
 
+# Distances are computed in float32 by kernels whose rounding depends on the CPU's BLAS path: two points
+# at the same distance (a lattice, a box's faces) may be ordered either way. 1e-6 m is a few float32
+# ulps at room scale, far below any real difference between neighbours.
+TIE_TOLERANCE = 1e-6
+
+
 def _table_matches(new: np.ndarray, ref: np.ndarray, dist_new: np.ndarray, dist_ref: np.ndarray) -> None:
-    """kNN rows equal as sets; where the order differs, the swapped entries are at tied distances."""
+    """kNN rows equal up to exact ties: the same sorted distances, and where the rows differ (as sets or in
+    order) the entries involved are at tied distances (a member of only one row sits at the row's K-th
+    distance, i.e. a tie at the boundary)."""
     assert new.shape == ref.shape
-    assert np.array_equal(np.sort(new, axis=1), np.sort(ref, axis=1)), "kNN rows differ as sets"
-    differ = new != ref
+    np.testing.assert_allclose(
+        np.sort(dist_new, axis=1), np.sort(dist_ref, axis=1), rtol=0, atol=TIE_TOLERANCE
+    )
+    sets_differ = (np.sort(new, axis=1) != np.sort(ref, axis=1)).any(axis=1)
+    for r in np.flatnonzero(sets_differ):
+        boundary = max(float(dist_new[r].max()), float(dist_ref[r].max()))
+        only = np.isin(new[r], ref[r], invert=True)
+        assert np.all(np.abs(dist_new[r][only] - boundary) <= TIE_TOLERANCE), "kNN rows differ as sets"
+        only = np.isin(ref[r], new[r], invert=True)
+        assert np.all(np.abs(dist_ref[r][only] - boundary) <= TIE_TOLERANCE), "kNN rows differ as sets"
+    differ = (new != ref) & ~sets_differ[:, None]
     if differ.any():
-        np.testing.assert_array_equal(dist_new[differ], dist_ref[differ])
+        np.testing.assert_allclose(dist_new[differ], dist_ref[differ], rtol=0, atol=TIE_TOLERANCE)
 
 
 def assert_matches_reference(inp: NetworkInput, ref: dict[str, np.ndarray]) -> None:
