@@ -84,7 +84,7 @@ class SceneSpec:
     query_offset: int | None = None
 
     @staticmethod
-    def _source(text: str) -> tuple[str, str]:
+    def parse_source(text: str) -> tuple[str, str]:
         kind, sep, path = text.partition(":")
         if not sep or not kind or not path:
             raise SceneSpecError(
@@ -110,8 +110,8 @@ class SceneSpec:
         parts = rest.split("+")
         if len(parts) > 2:
             raise SceneSpecError(f"{text!r}: at most one '+' (map + query sequences)")
-        query = cls._source(parts[1]) if len(parts) == 2 else None
-        return cls(name, cls._source(parts[0]), query, every, offset)
+        query = cls.parse_source(parts[1]) if len(parts) == 2 else None
+        return cls(name, cls.parse_source(parts[0]), query, every, offset)
 
 
 @dataclass(frozen=True)

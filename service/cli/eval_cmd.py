@@ -49,7 +49,7 @@ def _evaluate_served(
 
     try:
         specs = [SceneSpec.parse(s) for s in scenes]
-        negs = [SceneSpec._source(n) for n in negatives]
+        negs = [SceneSpec.parse_source(n) for n in negatives]
         proto = Protocol(map_every=map_every, query_offset=query_offset, query_every=query_every)
         report = evaluate_relocalization(
             Path(model_dir) if model_dir else shipped_model_dir(),

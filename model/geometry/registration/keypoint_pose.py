@@ -188,9 +188,9 @@ def verify_candidates(
     timing["match"] = (time.perf_counter() - start) * 1e3
     start = time.perf_counter()
     masks: dict[int, np.ndarray] = {}
+    leader: CandidateVerification | None = None
     for i in ranked:
-        done = [o for o in outcomes if o.pose is not None]
-        if done and done[0].inliers >= cfg.decisive_inliers and done[0].inlier_ratio >= 0.5:
+        if leader is not None and leader.inliers >= cfg.decisive_inliers and leader.inlier_ratio >= 0.5:
             break  # the leader is verified beyond doubt: a runner-up cannot change the answer's quality
         if counts[i] < cfg.min_matches:
             outcomes[i] = CandidateVerification(
@@ -211,6 +211,7 @@ def verify_candidates(
             query_to_candidate=result.transform,
             pose=np.asarray(chosen[i].pose, dtype=np.float64) @ result.transform,
         )
+        leader = leader or outcomes[i]
     timing["ransac"] = (time.perf_counter() - start) * 1e3
     with_pose = [o for o in outcomes if o.pose is not None]
     if not with_pose:
