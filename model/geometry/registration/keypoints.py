@@ -77,10 +77,6 @@ class KeypointConfig:
         if not 0 < self.min_depth < self.max_depth:
             raise ValueError("need 0 < min_depth < max_depth")
 
-    def to_dict(self) -> dict[str, float | int]:
-        """JSON-ready form (the model folder's localization file)."""
-        return dict(self.__dict__)
-
 
 @dataclass(frozen=True, eq=False)
 class FrameKeypoints:
