@@ -93,13 +93,16 @@ class CentresSlab:
 
         Failures are logged, not raised: the slab only accelerates reads.
         """
-        fd = self._fd
-        if fd is None or not self._writable:
+        if not self._writable:
             return
-        try:
-            _write_rows(fd, self.row_bytes, keys, features, xyz)
-        except OSError as exc:
-            log.warning("could not write the centres slab %s: %s", self.path, exc)
+        # Under the lock: a descriptor closed by `close` meanwhile could already name another file.
+        with self._lock:
+            if self._fd is None:
+                return
+            try:
+                _write_rows(self._fd, self.row_bytes, keys, features, xyz)
+            except OSError as exc:
+                log.warning("could not write the centres slab %s: %s", self.path, exc)
 
     def rebuild(self, rows: Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> None:
         """Replace the slab by one holding exactly `rows` (batches of keys, features, xyz as in

@@ -75,6 +75,20 @@ class VersionNotFound(StoreError, LookupError):
         self.version = version
 
 
+class VersionGone(StoreError):
+    """A read of a version that history compaction (`Map.compact_history`, by another process) removed
+    while the reader held it. Nothing was read wrong: read the map's current version again."""
+
+    def __init__(self, map_name: str, version: int, head: int) -> None:
+        super().__init__(
+            f"map {map_name!r}: version {version} was removed from the history while it was read "
+            f"(the map is at version {head}); read again"
+        )
+        self.map_name = map_name
+        self.version = version
+        self.head = head
+
+
 class CorruptMapError(StoreError):
     """A file of the map fails its checksum, is missing, or cannot be decoded: the map refuses to serve.
 

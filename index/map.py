@@ -125,6 +125,7 @@ class Map:
         self._write_mutex = threading.Lock()
         self._cache_mutex = threading.Lock()
         self._closed = False
+        self._manifest_stamp: tuple[int, int, int] | None = None
         try:
             view, report = build_view(self._ctx, manifest, manifest.head_entry)
         except BaseException:
@@ -232,6 +233,7 @@ class Map:
     def refresh(self) -> int:
         """Pick up versions committed by other processes; returns the current version."""
         with self._write_mutex:
+            self._check_open()
             self._catch_up(self._load_manifest())
         return self.version
 
@@ -383,14 +385,43 @@ class Map:
         rows = _check_all_rows(view)
         return VerifyReport(stats.files, stats.bytes, rows, stats.seconds + time.perf_counter() - start)
 
+    def is_stale(self) -> bool:
+        """Whether the store no longer holds this map: deleted, or deleted and re-created under the same
+        name by anyone (its manifest names another uuid). One `stat` while the manifest file is unchanged
+        since the last check; a holder of a stale map should close it and open the name again."""
+        path = self._dir / MANIFEST_NAME
+        try:
+            st = os.stat(path)
+        except FileNotFoundError:
+            return True
+        stamp = (st.st_ino, st.st_mtime_ns, st.st_size)
+        if stamp == self._manifest_stamp:
+            return False
+        try:
+            uuid = load_manifest(self._dir, self.name).uuid
+        except FileNotFoundError:
+            return True
+        except CorruptMapError:  # not known to be another map; its reads report the corruption
+            return False
+        if uuid != self._ctx.map_uuid:
+            return True
+        self._manifest_stamp = stamp
+        return False
+
     def close(self) -> None:
-        """Write the index cache if it is behind, and release the map. Further calls raise `MapClosed`."""
-        if self._closed:
-            return
-        with contextlib.suppress(MapNotFound, OSError):
-            self._maybe_persist_index(force=True)
-        self._closed = True
-        self._release()
+        """Write the index cache if it is behind, and release the map. Further calls raise `MapClosed`.
+
+        Waits for a commit of this object in progress (it holds the write mutex): the centres slab and
+        the verifier are released only once no write can touch them.
+        """
+        with self._write_mutex:
+            if self._closed:
+                return
+            if not self.is_stale():  # never write a cache into the folder of another map of that name
+                with contextlib.suppress(MapNotFound, OSError):
+                    self._maybe_persist_index(force=True)
+            self._closed = True
+            self._release()
 
     def _release(self) -> None:
         if self._ctx.slab is not None:
@@ -458,6 +489,7 @@ class Map:
         if self._ctx.verifier is not None:  # never build on a map that failed verification
             self._ctx.verifier.check()
         with self._write_mutex:
+            self._check_open()  # closed while this writer waited for the mutex
             try:
                 with exclusive_lock(
                     self._dir / WRITER_LOCK,

@@ -8,9 +8,10 @@ by one attribute assignment. A search therefore only ever returns frames of the 
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
@@ -22,11 +23,18 @@ import pyarrow as pa
 from index.centres_cache import CentresSlab
 from index.config import IndexConfig, MapConfig, OpenOptions
 from index.digests import DIGEST_SIZE
-from index.errors import CorruptMapError, FrameNotFound, InvalidRecord, KeypointsUnavailable
+from index.errors import (
+    CorruptMapError,
+    FrameNotFound,
+    InvalidRecord,
+    KeypointsUnavailable,
+    MapNotFound,
+    VersionGone,
+)
 from index.faiss_index import VectorIndex, choose_kind
 from index.index_cache import CacheHeader, CacheInvalid, list_caches, read_cache
 from index.lance_errors import lance_errors
-from index.manifest import Manifest, VersionEntry
+from index.manifest import Manifest, VersionEntry, load_manifest
 from index.records import FrameRecord, Intrinsics, Keypoints
 from index.schema import (
     CENTRES_COLUMNS,
@@ -362,6 +370,34 @@ class MapView:
         _check_rows(self._ctx, table, group)
 
 
+@contextlib.contextmanager
+def view_reads(ctx: ViewContext, dataset: lance.LanceDataset, what: str) -> Iterator[None]:
+    """`lance_errors` for reads of one version, saying why files are missing when it is not corruption.
+
+    Lance files are never rewritten, so a read that fails while the files were in place can only
+    have lost them to the store changing under the reader: the map deleted (`MapNotFound`), deleted
+    and re-created under the same name (`MapNotFound`: the old files are gone and the new map's files
+    have other names, so nothing foreign is ever read), or the version compacted out of the history
+    by another process (`VersionGone`). Anything else stays a `CorruptMapError`.
+    """
+    try:
+        with lance_errors(ctx.name, what):
+            yield
+    except CorruptMapError as exc:
+        try:
+            manifest = load_manifest(ctx.map_dir, ctx.name)
+        except FileNotFoundError:
+            raise MapNotFound(ctx.name, "deleted while it was being read") from exc
+        except CorruptMapError:
+            raise exc from None
+        if manifest.uuid != ctx.map_uuid:
+            raise MapNotFound(ctx.name, "deleted (and re-created) while it was being read") from exc
+        version = int(dataset.version)
+        if manifest.entry(version) is None and version < manifest.head:
+            raise VersionGone(ctx.name, version, manifest.head) from exc
+        raise
+
+
 def _take(
     ctx: ViewContext,
     dataset: lance.LanceDataset,
@@ -391,7 +427,7 @@ def _take_sorted(
     """Rows at the sorted unique positions `unique`, in that order; checks their keys against the mapping."""
     if columns is not None and "key" not in columns:
         columns = ["key", *columns]
-    with lance_errors(ctx.name, "read rows"):
+    with view_reads(ctx, dataset, "read rows"):
         table = dataset.take(pa.array(unique, type=pa.int64()), columns=columns)
     got = table.column("key").to_numpy()
     if got.shape != unique.shape or not np.array_equal(got, rows.keys[unique]):
@@ -416,7 +452,7 @@ def _read_descriptors(
 ) -> np.ndarray:
     """Global descriptors [N x D] of `keys`, digest-checked (they feed the index, a long-lived copy)."""
     if keys.size > _SCAN_FRACTION * len(rows.keys):
-        with lance_errors(ctx.name, "scan descriptors"):
+        with view_reads(ctx, dataset, "scan descriptors"):
             table = dataset.to_table(columns=DESCRIPTOR_COLUMNS)
         if not np.array_equal(table.column("key").to_numpy(), rows.keys):
             raise CorruptMapError(ctx.name, "descriptor scan disagrees with the id scan", "records.lance")
@@ -429,7 +465,7 @@ def _read_descriptors(
 
 def _scan_ids(ctx: ViewContext, entry: VersionEntry, dataset: lance.LanceDataset) -> RowMap:
     lazy = ctx.options.verify != "full"
-    with lance_errors(ctx.name, "scan frame ids"):
+    with view_reads(ctx, dataset, "scan frame ids"):
         columns = [*(IDENT_COLUMNS if lazy else ["key", "frame_id"]), "centres_digest"]
         table = dataset.to_table(columns=columns)
     if lazy:

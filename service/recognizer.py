@@ -199,6 +199,8 @@ class Recognizer:
         self.pose_step = pose_step or PoseStep()
         self.fingerprint: str = runtime.fingerprint
         self._maps: dict[str, Map] = {}
+        # Names being opened (outside `_lock`): the event is set when that open ends.
+        self._opening: dict[str, threading.Event] = {}
         self._lock = threading.Lock()
         self._dims = self._model_dims()
         self._refresher: MapRefresher | None = None
@@ -258,15 +260,46 @@ class Recognizer:
 
     # maps ----------------------------------------------------------------------------------------
     def _map(self, map_id: str) -> Map:
-        with self._lock:
-            m = self._maps.get(map_id)
+        """The open map `map_id`, opened on first use.
+
+        A cached map that another process deleted or re-created (`Map.is_stale`: one stat per call) is
+        dropped and the name opened again, so nothing is answered from the ghost of a deleted map.
+        Opening (which verifies files, seconds for a large map) happens outside `_lock`, which every
+        request and /readyz take; concurrent requests for a map being opened wait for that one open.
+        """
+        while True:
+            with self._lock:
+                m = self._maps.get(map_id)
+                opening = self._opening.get(map_id) if m is None else None
+                if m is None and opening is None:
+                    opening = self._opening[map_id] = threading.Event()
+                    break
             if m is not None:
-                return m
+                if not m.is_stale():
+                    return m
+                self._forget(map_id, m)
+            else:
+                opening.wait()
+        try:
             with _store_errors():
                 m = self.store.open_map(map_id)
-            self._maps[map_id] = m
+            with self._lock:
+                self._maps[map_id] = m
+        finally:
+            with self._lock:
+                del self._opening[map_id]
+            opening.set()
         self.metrics.set_map_size(map_id, m.frame_count)
         return m
+
+    def _forget(self, map_id: str, m: Map) -> None:
+        """Drop (and close) cached map `m` of a name that the store now holds another map under, or none."""
+        with self._lock:
+            if self._maps.get(map_id) is m:
+                del self._maps[map_id]
+        log.info("map %r was deleted or re-created by another process: reopening it", map_id)
+        self.metrics.set_map_size(map_id, None)
+        m.close()
 
     def _serving_map(self, map_id: str) -> Map:
         """The map, refusing one encoded by another model (its descriptors mean nothing to ours)."""
