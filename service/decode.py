@@ -19,9 +19,9 @@ from dataclasses import dataclass
 import numpy as np
 from PIL import Image, UnidentifiedImageError
 
-from model.geometry.errors import GeometryError
+from model.geometry.errors import GeometryError, InvalidPoseError
 from model.geometry.frame import Intrinsics, RGBDFrame
-from model.geometry.pose import rigidity_problem
+from model.geometry.pose import NEAR_RIGID_TOLERANCE, project_rigid
 from service.errors import InvalidInput, TooLarge
 from service.frames import DecodedPoints, FrameInput
 
@@ -133,18 +133,21 @@ def decode_intrinsics(values: object) -> Intrinsics:
 
 
 def decode_pose(values: object, field: str = "pose") -> np.ndarray:
-    """16 numbers (row-major 4x4 camera->map) -> pose [4 x 4] float64, rigid and finite."""
+    """16 numbers (row-major 4x4 camera->map) -> pose [4 x 4] float64, rigid and finite.
+
+    A near-rigid pose (within NEAR_RIGID_TOLERANCE, as real ground truth is) is projected onto SO(3);
+    one further off is refused with the measured error.
+    """
     try:
         pose = np.asarray(values, dtype=np.float64)
     except (TypeError, ValueError) as exc:
         raise InvalidInput(f"{field} must be 16 numbers (row-major 4x4)", field) from exc
     if pose.size != 16:
         raise InvalidInput(f"{field} must be 16 numbers (row-major 4x4), got {pose.size}", field)
-    pose = pose.reshape(4, 4)
-    problem = rigidity_problem(pose)
-    if problem is not None:
-        raise InvalidInput(f"{field} is not a rigid transform: {problem}", field)
-    return pose
+    try:
+        return project_rigid(pose.reshape(4, 4), field, NEAR_RIGID_TOLERANCE)[0]
+    except InvalidPoseError as exc:
+        raise InvalidInput(f"{exc} (tolerance {NEAR_RIGID_TOLERANCE:g})", field) from exc
 
 
 def _float_array(data: bytes, field: str, limits: DecodeLimits) -> np.ndarray:

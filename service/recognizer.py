@@ -542,7 +542,10 @@ class Recognizer:
         with watch.stage("store"), _store_errors():
             version = m.add_frames(records)
         for slot, record in zip(slots, records, strict=True):
-            outcomes[slot] = IngestOutcome(record.frame_id, True)
+            # decode_frame projected the pose onto SO(3); the outcome says by how much.
+            given = np.asarray(frames[slot].pose, dtype=np.float64).reshape(4, 4)
+            correction = float(np.abs(record.pose - given).max())
+            outcomes[slot] = IngestOutcome(record.frame_id, True, pose_correction=correction)
         done = [o for o in outcomes if o is not None]
         timing = watch.total()
         self.metrics.observe_stages("ingest", timing)

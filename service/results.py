@@ -28,12 +28,17 @@ class MapSummary:
 
 @dataclass(frozen=True)
 class IngestOutcome:
-    """One frame of an ingest request: stored, or rejected with the reason and the field at fault."""
+    """One frame of an ingest request: stored, or rejected with the reason and the field at fault.
+
+    pose_correction: for a stored frame, the largest change of a pose entry made by projecting the
+    given near-rigid pose onto SO(3) (0 for an exactly rigid one; None when rejected).
+    """
 
     frame_id: str | None
     stored: bool
     error: str | None = None
     field: str | None = None
+    pose_correction: float | None = None
 
 
 @dataclass(frozen=True)

@@ -16,6 +16,11 @@ from model.geometry.errors import GeometryError, InvalidPoseError
 # Default tolerance of the rigidity check: max |R^T R - I|, |det R - 1| and |bottom row - (0 0 0 1)|.
 # Poses printed with 6 decimals or stored as float32 are off by ~1e-6; a 0.1 % scale or shear is 1e-3.
 RIGID_TOLERANCE = 1e-4
+# Tolerance of poses as real data has them, before they are projected onto SO(3) (`project_rigid`):
+# 7-Scenes' ground truth has det R 0.9995-0.9999 (max |R^T R - I| ~4e-4), and a rotation built from
+# TUM's 4-decimal quaternions without re-normalising is off by ~2e-4. 1e-2 keeps a 1 % scale or shear,
+# which is a wrong pose rather than a rounded one, out.
+NEAR_RIGID_TOLERANCE = 1e-2
 
 
 def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
@@ -148,6 +153,25 @@ def check_rigid(pose: np.ndarray, name: str = "pose", tol: float = RIGID_TOLERAN
     if problem is not None:
         raise InvalidPoseError(f"{name} is not a rigid transform: {problem}")
     return np.asarray(pose, dtype=np.float64)
+
+
+def project_rigid(
+    pose: np.ndarray, name: str = "pose", tol: float = NEAR_RIGID_TOLERANCE
+) -> tuple[np.ndarray, float]:
+    """A near-rigid pose [4 x 4] -> (the nearest rigid pose [4 x 4] float64, the correction).
+
+    The rotation is projected onto SO(3) by SVD (the orthonormal matrix nearest in the Frobenius norm)
+    and the bottom row set to 0 0 0 1; the correction is the largest change of any of the 16 entries.
+    A pose further than `tol` from rigid (see `rigidity_problem`) raises InvalidPoseError naming `name`
+    and the measured error.
+    """
+    checked = check_rigid(pose, name, tol)
+    u, _, vt = np.linalg.svd(checked[:3, :3])
+    rotation = u @ vt
+    if np.linalg.det(rotation) < 0:  # unreachable within tol of det 1; kept so the result is a rotation
+        rotation = u @ np.diag([1.0, 1.0, -1.0]) @ vt
+    projected = make_pose(rotation, checked[:3, 3])
+    return projected, float(np.abs(projected - checked).max())
 
 
 def slerp(q0: np.ndarray, q1: np.ndarray, weight: float) -> np.ndarray:

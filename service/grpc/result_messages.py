@@ -55,6 +55,7 @@ def frame_outcome(outcome: IngestOutcome, index: int) -> pb.FrameOutcome:
         stored=outcome.stored,
         error=outcome.error or "",
         field=outcome.field or "",
+        pose_correction=outcome.pose_correction or 0.0,
     )
 
 

@@ -51,7 +51,7 @@ def create_app(
     metrics = recognizer.metrics if recognizer is not None else ServiceMetrics()
     ctx = RestContext(
         settings=settings,
-        keys=ApiKeys.load(settings.api_keys, settings.api_key_file),
+        keys=ApiKeys.of_settings(settings),
         metrics=metrics,
         limiter=anyio.CapacityLimiter(settings.worker_threads),
         recognizer=recognizer,

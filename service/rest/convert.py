@@ -70,7 +70,14 @@ def ingest_out(result: IngestResult, rejected_before: dict[int, FrameOutcomeOut]
             continue
         o = next(it)
         outcomes.append(
-            FrameOutcomeOut(index=index, frame_id=o.frame_id, stored=o.stored, error=o.error, field=o.field)
+            FrameOutcomeOut(
+                index=index,
+                frame_id=o.frame_id,
+                stored=o.stored,
+                error=o.error,
+                field=o.field,
+                pose_correction=o.pose_correction,
+            )
         )
     stored = sum(o.stored for o in outcomes)
     return IngestOut(

@@ -111,6 +111,12 @@ class FrameOutcome(BaseModel):
     stored: bool
     error: str | None = None
     field: str | None = Field(None, description="The frame's field at fault, e.g. `depth`, `pose`.")
+    pose_correction: float | None = Field(
+        None,
+        description="Stored frames: the largest change of a pose entry made by projecting the given pose "
+        "onto a rotation (SVD); poses within 1e-2 of rigid (|det R - 1|, max |R^T R - I|) are accepted "
+        "and stored projected, others rejected. Null for rejected frames.",
+    )
 
 
 class IngestOut(BaseModel):

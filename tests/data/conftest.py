@@ -159,8 +159,10 @@ def write_sens(
     invalid: tuple[int, ...] = (2,),
     depth_shift: float = 1000.0,
     color_compression: int = 0,
+    rotation_scale: float = 1.0,
 ) -> Written:
-    """A version-4 ``.sens`` file: raw (0) or jpeg (2) colour, zlib depth; frames in ``invalid`` get -inf poses."""
+    """A version-4 ``.sens`` file: raw (0) or jpeg (2) colour, zlib depth; frames in ``invalid`` get -inf poses.
+    ``rotation_scale`` scales the stored rotations (near-rigid poses, as real ground truth has them)."""
     out = Written(path, intrinsics=Intrinsics(577.6, 578.7, 3.7, 2.6))
     h, w = DEPTH_SHAPE
     name = b"StructureSensor"
@@ -171,6 +173,7 @@ def write_sens(
     body = b""
     for k in range(frames):
         pose = np.full((4, 4), -np.inf) if k in invalid else pose_of(k)
+        pose[:3, :3] *= rotation_scale
         depth = zlib.compress(depth_of(k).astype("<u2").tobytes())
         if color_compression == 0:
             color = color_of(k).tobytes()

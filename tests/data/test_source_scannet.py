@@ -34,7 +34,8 @@ def test_sens_frames_are_returned_exactly_and_invalid_poses_skipped(tmp_path: Pa
         assert frame.depth.dtype == np.uint16 and frame.depth_scale == 1000.0
         assert np.array_equal(frame.depth, written.depths[frame.frame_id])
         assert np.array_equal(frame.color, written.colors[frame.frame_id])
-        assert np.array_equal(frame.pose, written.poses[frame.frame_id])  # float32 in the file
+        # float32 in the file, projected onto SO(3) by the reader
+        assert np.allclose(frame.pose, written.poses[frame.frame_id], atol=1e-6)
         assert frame.timestamp == 2000 + int(frame.frame_id)
 
 

@@ -63,7 +63,7 @@ def read_trajectory_log(path: Path) -> np.ndarray:
             if len(tokens) != 4:
                 raise DatasetFormatError(path, f"line {number}: expected 4 numbers, got {' '.join(tokens)!r}")
             poses[k, r] = parse_floats(tokens, path, number)
-        checked_pose(poses[k], path, f"of entry {k} (line {meta_line})")
+        poses[k] = checked_pose(poses[k], path, f"of entry {k} (line {meta_line})")
     return poses
 
 

@@ -13,7 +13,8 @@ Conventions (spec section 6; differences documented):
   the scale of the exported PNGs, default 1000).
 - All frames are used (no temporal subsampling). Frames whose pose is not finite (ScanNet marks tracking
   failures with -inf) are skipped: they have no place in a map. Their ids are listed in
-  ``skipped_invalid_pose``. A finite pose that is not rigid is a format error.
+  ``skipped_invalid_pose``. A finite pose is projected onto SO(3); one further than
+  `NEAR_RIGID_TOLERANCE` from rigid is a format error.
 - Frame ids are the frame index in the file (``"0"``, ``"1"``, ...), so they match the exporter's names;
   skipped frames leave gaps. Timestamps are ``timestamp_depth`` as stored (ScanNet does not document the
   unit) and None when 0.
@@ -100,11 +101,12 @@ class ScanNetSensSource(FrameSource):
             raise DatasetFormatError(sens, f"depth_shift {self.depth_scale} is not a positive number")
         self.skipped_invalid_pose: list[str] = []
         self._records: list[SensFrameRecord] = []
+        self._poses: list[np.ndarray] = []
         for record in records:
             if not np.all(np.isfinite(record.camera_to_world)):
                 self.skipped_invalid_pose.append(str(record.index))
                 continue
-            checked_pose(record.camera_to_world, sens, f"of frame {record.index}")
+            self._poses.append(checked_pose(record.camera_to_world, sens, f"of frame {record.index}"))
             self._records.append(record)
 
     @property
@@ -124,7 +126,7 @@ class ScanNetSensSource(FrameSource):
             depth_scale=float(self.depth_scale),
             intrinsics=self.intrinsics,
             color=color,
-            pose=record.camera_to_world.copy(),
+            pose=self._poses[index].copy(),
             timestamp=float(record.timestamp_depth) if record.timestamp_depth else None,
         )
 

@@ -8,7 +8,7 @@ import numpy as np
 
 from model.data.errors import DatasetFormatError
 from model.geometry.errors import InvalidPoseError
-from model.geometry.pose import check_rigid
+from model.geometry.pose import project_rigid
 
 
 def require_file(path: Path, what: str = "file") -> Path:
@@ -57,9 +57,10 @@ def read_matrix(path: Path, rows: int, cols: int, what: str = "matrix file") -> 
 
 
 def checked_pose(matrix: np.ndarray, path: Path, where: str = "") -> np.ndarray:
-    """matrix [4 x 4] as a float64 camera->world pose, or DatasetFormatError naming path (and where in it)."""
+    """matrix [4 x 4] as a rigid float64 camera->world pose (a near-rigid one projected onto SO(3), see
+    `project_rigid`), or DatasetFormatError naming path (and where in it)."""
     try:
-        return check_rigid(matrix, name=f"pose{' ' + where if where else ''}")
+        return project_rigid(matrix, name=f"pose{' ' + where if where else ''}")[0]
     except InvalidPoseError as error:
         raise DatasetFormatError(path, str(error)) from error
 

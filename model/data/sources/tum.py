@@ -122,7 +122,7 @@ def _read_groundtruth(path: Path) -> tuple[np.ndarray, np.ndarray]:
             poses[k] = pose_from_tum(np.array(values[1:4]), np.array(values[4:8]))
         except InvalidPoseError as error:
             raise DatasetFormatError(path, f"line {number}: {error}") from error
-        checked_pose(poses[k], path, f"on line {number}")
+        poses[k] = checked_pose(poses[k], path, f"on line {number}")
     order = np.argsort(stamps, kind="stable")
     stamps, poses = stamps[order], poses[order]
     if np.any(np.diff(stamps) <= 0):

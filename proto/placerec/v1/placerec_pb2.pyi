@@ -114,18 +114,20 @@ class IngestFramesRequest(_message.Message):
     def __init__(self, map_id: _Optional[str] = ..., frames: _Optional[_Iterable[_Union[Frame, _Mapping]]] = ...) -> None: ...
 
 class FrameOutcome(_message.Message):
-    __slots__ = ("frame_id", "stored", "error", "field", "index")
+    __slots__ = ("frame_id", "stored", "error", "field", "index", "pose_correction")
     FRAME_ID_FIELD_NUMBER: _ClassVar[int]
     STORED_FIELD_NUMBER: _ClassVar[int]
     ERROR_FIELD_NUMBER: _ClassVar[int]
     FIELD_FIELD_NUMBER: _ClassVar[int]
     INDEX_FIELD_NUMBER: _ClassVar[int]
+    POSE_CORRECTION_FIELD_NUMBER: _ClassVar[int]
     frame_id: str
     stored: bool
     error: str
     field: str
     index: int
-    def __init__(self, frame_id: _Optional[str] = ..., stored: _Optional[bool] = ..., error: _Optional[str] = ..., field: _Optional[str] = ..., index: _Optional[int] = ...) -> None: ...
+    pose_correction: float
+    def __init__(self, frame_id: _Optional[str] = ..., stored: _Optional[bool] = ..., error: _Optional[str] = ..., field: _Optional[str] = ..., index: _Optional[int] = ..., pose_correction: _Optional[float] = ...) -> None: ...
 
 class IngestFramesResponse(_message.Message):
     __slots__ = ("map_id", "outcomes", "stored_count", "rejected_count", "map_version", "timing_ms")
