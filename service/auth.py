@@ -3,7 +3,12 @@
 A key line is ``KEY SCOPE [SCOPE...]`` (from `Settings.api_keys` or the `api_key_file`; blank lines and
 ``#`` comments are skipped). A scope is ``read:MAP``, ``write:MAP`` or ``admin``; MAP may be ``*``
 (every map) or end in ``*`` (a prefix, e.g. ``write:site-*``). ``write`` implies ``read`` on the same
-maps; ``admin`` implies both on every map. With no keys configured, authentication is off.
+maps; ``admin`` implies both on every map.
+
+Fail closed: a key file that holds no key (only comments or blank lines) is a startup error, not
+"authentication off". `Settings.auth` says what no keys at all means: ``auto`` (the default for a
+local ``placerec serve``) serves without authentication, ``required`` (the Docker image) refuses to
+start, ``off`` serves without authentication and refuses keys given beside it.
 
 Transports pass the raw key (REST: ``Authorization: Bearer KEY``; gRPC: ``authorization`` metadata)
 to `ApiKeys.authorize`, which raises `Unauthenticated` / `PermissionDenied`.
@@ -14,9 +19,12 @@ from __future__ import annotations
 import hmac
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 from service.errors import InvalidInput, PermissionDenied, Unauthenticated
+
+if TYPE_CHECKING:
+    from service.settings import Settings
 
 Access = Literal["read", "write"]
 
@@ -77,12 +85,40 @@ class ApiKeys:
         return cls(tuple(keys))
 
     @classmethod
-    def load(cls, inline: list[str], path: Path | None) -> ApiKeys:
-        """Keys from settings (`inline`) plus those of the file at `path` (if given)."""
-        lines = list(inline)
+    def load(cls, inline: list[str], path: Path | None, auth: str = "auto") -> ApiKeys:
+        """Keys from settings (`inline`) plus those of the file at `path` (if given), checked against
+        the `auth` mode (see the module docstring); InvalidInput says what is wrong."""
+        keys = cls.from_lines(list(inline))
         if path is not None:
-            lines += Path(path).read_text(encoding="utf-8").splitlines()
-        return cls.from_lines(lines)
+            try:
+                text = Path(path).read_text(encoding="utf-8")
+            except (OSError, UnicodeDecodeError) as exc:
+                raise InvalidInput(f"cannot read the API key file {path}: {exc}", "api_key_file") from exc
+            from_file = cls.from_lines(text.splitlines())
+            if not from_file.enabled:
+                raise InvalidInput(
+                    f"the API key file {path} holds no API key (only comments or blank lines); add "
+                    "`KEY SCOPE...` lines, or set PLACEREC_AUTH=off and no key file to serve without keys",
+                    "api_key_file",
+                )
+            keys = cls(keys.keys + from_file.keys)
+        if auth == "required" and not keys.enabled:
+            raise InvalidInput(
+                "authentication is required (PLACEREC_AUTH=required) but no API key is configured: set "
+                "PLACEREC_API_KEY_FILE (or PLACEREC_API_KEYS), or PLACEREC_AUTH=off to serve without keys",
+                "api_key_file",
+            )
+        if auth == "off" and keys.enabled:
+            raise InvalidInput(
+                "PLACEREC_AUTH=off but API keys are configured; remove them or drop PLACEREC_AUTH=off",
+                "api_key_file",
+            )
+        return keys
+
+    @classmethod
+    def of_settings(cls, settings: Settings) -> ApiKeys:
+        """The keys `settings` configure (see `load`)."""
+        return cls.load(settings.api_keys, settings.api_key_file, settings.auth)
 
     def scopes_of(self, key: str | None) -> tuple[Scope, ...]:
         """The scopes of `key`; raises Unauthenticated when keys are on and `key` is missing or unknown."""

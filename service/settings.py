@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import importlib.util
 from pathlib import Path
+from typing import Literal
 
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -45,6 +46,11 @@ class Settings(BaseSettings):
     api_key_file: Path | None = Field(None, description="File of API keys: one `KEY SCOPE...` per line.")
     api_keys: list[str] = Field(
         default_factory=list, description="API keys given inline, each `KEY SCOPE...` like a file line."
+    )
+    auth: Literal["auto", "required", "off"] = Field(
+        "auto",
+        description="Without any key: `auto` serves unauthenticated, `required` refuses to start (the "
+        "Docker image), `off` serves unauthenticated and refuses keys beside it.",
     )
     intra_op_threads: int = Field(1, ge=1, description="ONNX Runtime threads per inference.")
     worker_threads: int = Field(4, ge=1, description="Threads running recognizer calls for both transports.")

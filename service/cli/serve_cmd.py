@@ -151,6 +151,13 @@ def serve(
     if settings.api_key_file is not None and not settings.api_key_file.is_file():
         typer.echo(f"placerec: API key file {settings.api_key_file} not found", err=True)
         raise typer.Exit(code=2)
+    from service.auth import ApiKeys
+
+    try:  # before the model loads: a key set-up that would serve the wrong people ends here
+        ApiKeys.of_settings(settings)
+    except ServiceError as exc:
+        typer.echo(f"placerec: cannot start: {exc.message}", err=True)
+        raise typer.Exit(code=2) from exc
     try:
         asyncio.run(run_servers(settings))
     except (ModelLoadError, ServiceError) as exc:

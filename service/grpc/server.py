@@ -105,7 +105,7 @@ async def serve(
     if executor is None:
         own = executor = ThreadPoolExecutor(settings.worker_threads, thread_name_prefix="placerec-grpc")
     if api_keys is None:
-        api_keys = ApiKeys.load(settings.api_keys, settings.api_key_file)
+        api_keys = ApiKeys.of_settings(settings)
     metrics = metrics or recognizer.metrics
     server = grpc.aio.server(options=server_options(settings))
     pb_grpc.add_PlaceRecognitionServicer_to_server(

@@ -44,3 +44,22 @@ def test_missing_or_unknown_keys_are_unauthenticated() -> None:
 def test_malformed_lines_are_refused(line: str) -> None:
     with pytest.raises(InvalidInput):
         ApiKeys.from_lines([line])
+
+
+def test_a_key_file_without_keys_is_an_error_not_auth_off(tmp_path) -> None:
+    path = tmp_path / "keys"
+    path.write_text("# ops admin\n\n   \n# nothing yet\n")
+    with pytest.raises(InvalidInput, match="holds no API key") as info:
+        ApiKeys.load([], path)
+    assert str(path) in info.value.message
+    with pytest.raises(InvalidInput, match="holds no API key"):
+        ApiKeys.load(["inline admin"], path)  # inline keys do not excuse an empty file
+
+
+def test_auth_required_and_off(tmp_path) -> None:
+    with pytest.raises(InvalidInput, match="PLACEREC_AUTH=off"):
+        ApiKeys.load([], None, auth="required")
+    assert ApiKeys.load(["k admin"], None, auth="required").enabled
+    assert not ApiKeys.load([], None, auth="off").enabled
+    with pytest.raises(InvalidInput, match="PLACEREC_AUTH=off but API keys"):
+        ApiKeys.load(["k admin"], None, auth="off")
