@@ -7,24 +7,31 @@
 by the authors' RerankModel formula, w * global + (1 - w) * r_s, with w = global_weight: their code
 computes that score (ratio initialised to 0.5 and clamped to [0.1, 0.9]) but never trains or evaluates
 it. The global score is the cosine of the L2-normalised descriptors, in [-1, 1]; r_s is in (0, 1).
+"global" keeps the retrieval order (the score is the cosine): the fallback a model folder ships when its
+reranker measures worse than retrieval on the validation scene (service/retrieval_eval.py chooses it);
+the service then skips the reranker.
 
 numpy only: the service imports this module without torch.
 """
 
 from __future__ import annotations
 
+import json
+import os
+import tempfile
 from dataclasses import dataclass
-from typing import Literal
+from pathlib import Path
+from typing import Any, Literal
 
 import numpy as np
 
-RankingMode = Literal["local", "fused"]
-MODES: tuple[str, ...] = ("local", "fused")
+RankingMode = Literal["local", "fused", "global"]
+MODES: tuple[str, ...] = ("local", "fused", "global")
 
 
 @dataclass(frozen=True)
 class RankingConfig:
-    """mode: "local" (r_s) or "fused" (global_weight * cosine + (1 - global_weight) * r_s).
+    """mode: "local" (r_s), "fused" (global_weight * cosine + (1 - global_weight) * r_s) or "global" (cosine).
     global_weight: w of the fused score; the authors' clamp range [0.1, 0.9] is enforced, since a
         weight outside it makes one of the two scores irrelevant (use another mode for that)."""
 
@@ -47,4 +54,29 @@ def final_scores(global_cos: np.ndarray, local: np.ndarray, cfg: RankingConfig) 
         raise ValueError(f"global scores {global_cos.shape} and local scores {local.shape} differ in shape")
     if cfg.mode == "local":
         return local.copy()
+    if cfg.mode == "global":
+        return global_cos.copy()
     return cfg.global_weight * global_cos + (1.0 - cfg.global_weight) * local
+
+
+RERANKER_SIDECAR = "reranker.onnx.json"
+
+
+def write_ranking(model_dir: Path | str, cfg: RankingConfig, provenance: dict[str, Any]) -> Path:
+    """Set the model folder's ranking (its reranker sidecar's "ranking"), with the measurement it rests
+    on as "ranking_provenance"; written through a temp file and a rename (never a half-written sidecar)."""
+    path = Path(model_dir) / RERANKER_SIDECAR
+    data = json.loads(path.read_text(encoding="utf-8"))
+    data["ranking"] = {"mode": cfg.mode, "global_weight": cfg.global_weight}
+    data["ranking_provenance"] = provenance
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            json.dump(data, fh, indent=2)
+            fh.write("\n")
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path

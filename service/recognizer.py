@@ -624,6 +624,8 @@ class Recognizer:
         ids = [h.frame_id for h in hits]
         global_scores = np.array([h.score for h in hits], dtype=np.float64)
         scores = global_scores
+        # A model folder whose reranker measured worse than retrieval ships ranking "global": no rerank.
+        rerank = rerank and self.runtime.ranking.mode != "global"
         with watch.stage("rerank"):
             if rerank and ids:
                 with _store_errors():

@@ -130,7 +130,7 @@ class Protocol:
             raise SceneSpecError("need map_every >= 2, 0 < query_offset < map_every and query_every >= 1")
 
 
-def _frame_input(frame: RGBDFrame, with_pose: bool) -> FrameInput:
+def frame_input(frame: RGBDFrame, with_pose: bool) -> FrameInput:
     k = frame.intrinsics
     return FrameInput(
         frame_id=frame.frame_id.replace("/", "_"),
@@ -143,7 +143,7 @@ def _frame_input(frame: RGBDFrame, with_pose: bool) -> FrameInput:
     )
 
 
-def _voxels(frame: RGBDFrame, stride: int) -> np.ndarray:
+def scene_voxels(frame: RGBDFrame, stride: int) -> np.ndarray:
     pts = depth_to_points(frame.depth, frame.depth_scale, frame.intrinsics, stride=stride)
     return frame_voxels(pts.xyz, frame.pose)
 
@@ -169,11 +169,11 @@ def _load_scene(spec: SceneSpec, proto: Protocol) -> _Scene:
     else:
         qsrc = open_source(*spec.query_source)
         q_idx = list(range(0, len(qsrc), proto.query_every))
-    map_vox = [_voxels(f, proto.overlap_stride) for f in map_frames]
+    map_vox = [scene_voxels(f, proto.overlap_stride) for f in map_frames]
     scene = _Scene(spec, map_frames, [], [], [])
     for i in q_idx:
         frame = qsrc[i]
-        vox = _voxels(frame, proto.overlap_stride)
+        vox = scene_voxels(frame, proto.overlap_stride)
         covs = [coverage(vox, m) if len(vox) else 0.0 for m in map_vox]
         j = int(np.argmax(covs))
         if covs[j] <= proto.min_overlap:
@@ -382,7 +382,7 @@ def _localize_all(
     for name, scene in scenes.items():
         for method, rec in recognizers.items():
             for q, best in zip(scene.queries, scene.best, strict=True):
-                frame = _frame_input(q, with_pose=False)
+                frame = frame_input(q, with_pose=False)
                 result = rec.localize(name, frame, best) if method == "oracle" else rec.localize(name, frame)
                 answers.append(_answer(name, name, q, method, True, result))
             if method == "oracle":
@@ -395,7 +395,7 @@ def _localize_all(
                 for f in s.queries[: proto.max_out_of_map]
             ]
             for q in others + negatives:
-                result = rec.localize(name, _frame_input(q, with_pose=False))
+                result = rec.localize(name, frame_input(q, with_pose=False))
                 answers.append(_answer(name, name, q, method, False, result))
         progress(f"{name}: {len(scene.queries)} queries ({scene.skipped} below the overlap threshold)")
     return answers
@@ -437,7 +437,7 @@ def evaluate_relocalization(
             for name, scene in loaded.items():
                 served.create_map(name)
                 for i in range(0, len(scene.map_frames), 16):
-                    batch = [_frame_input(f, with_pose=True) for f in scene.map_frames[i : i + 16]]
+                    batch = [frame_input(f, with_pose=True) for f in scene.map_frames[i : i + 16]]
                     result = served.ingest(name, batch)
                     if result.stored != len(batch):
                         bad = [o for o in result.outcomes if not o.stored]

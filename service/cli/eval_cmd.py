@@ -76,6 +76,43 @@ def _evaluate_served(
     typer.echo(f"wrote {out / 'report.json'}")
 
 
+def _evaluate_retrieval(
+    scenes: list[str], model_dir: Path | None, choose_on: list[str], write: bool, out: Path
+) -> None:
+    import shlex
+    import sys
+
+    from model.data.errors import DatasetFormatError, UnknownSourceError
+    from service.reloc_eval import SceneSpec, SceneSpecError
+    from service.retrieval_eval import evaluate_retrieval, report_table
+    from service.runtime import ModelLoadError
+    from service.settings import shipped_model_dir
+
+    try:
+        report = evaluate_retrieval(
+            Path(model_dir) if model_dir else shipped_model_dir(),
+            [SceneSpec.parse(s) for s in scenes],
+            out,
+            choose_on=choose_on,
+            write=write,
+            command="placerec " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
+            progress=lambda line: typer.echo(line, err=True),
+        )
+    except (
+        SceneSpecError,
+        UnknownSourceError,
+        DatasetFormatError,
+        FileNotFoundError,
+        NotADirectoryError,
+        ModelLoadError,
+    ) as error:
+        raise _fail(error) from None
+    typer.echo(report_table(report))
+    if report["choice"]:
+        typer.echo(f"ranking chosen on {', '.join(choose_on)}: {report['choice']['order']}")
+    typer.echo(f"wrote {out / 'report.json'}")
+
+
 def evaluate(
     data: Annotated[
         list[Path] | None,
@@ -165,11 +202,35 @@ def evaluate(
     query_every: Annotated[
         int, typer.Option(min=1, help="With --scene: every N-th frame of a separate query sequence.")
     ] = 1,
+    retrieval: Annotated[
+        bool,
+        typer.Option(
+            "--retrieval",
+            help="With --scene: Recall@K of the served pipeline on a dense map (every 3rd frame of the "
+            "first 60 % of the sequence; every 4th later frame a query; see service/retrieval_eval.py).",
+        ),
+    ] = False,
+    choose_ranking_on: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="With --retrieval: a --scene (validation) on which the served order is chosen "
+            "(repeatable): the best R@1 among orders never below global retrieval there."
+        ),
+    ] = None,
+    write_ranking: Annotated[
+        bool,
+        typer.Option(help="With --choose-ranking-on: write the chosen order into the model folder."),
+    ] = False,
 ) -> None:
     """Evaluate: export predictions, then Recall@K (strict and loose GT), chance, timings, plot."""
+    if scene and retrieval:
+        if pose:
+            raise _fail(ValueError("--retrieval and --pose are two evaluations: give one"))
+        _evaluate_retrieval(scene, model_dir, [str(c) for c in choose_ranking_on or []], write_ranking, out)
+        return
     if scene:
         if not pose:
-            raise _fail(ValueError("--scene needs --pose (relocalization of the served pipeline)"))
+            raise _fail(ValueError("--scene needs --pose (relocalization) or --retrieval (recall)"))
         _evaluate_served(
             scene,
             negatives or [],

@@ -131,6 +131,13 @@ class ModelRuntime:
         """How reranked candidates are ordered: the reranker score alone, or fused with the global cosine."""
         return self._ranking
 
+    def with_ranking(self, ranking: RankingConfig) -> ModelRuntime:
+        """This runtime (the same sessions) ordering the candidates by `ranking` instead: evaluation
+        compares orders of one model without loading it twice."""
+        other = copy.copy(self)
+        other._ranking = ranking
+        return other
+
     @property
     def localization(self) -> LocalizationConfig:
         """The model folder's localization operating point (localization.json; defaults without one)."""

@@ -1,0 +1,396 @@
+"""Retrieval of the served pipeline on a dense map: `placerec eval --retrieval --scene ...`.
+
+A map server holds hundreds of near-duplicate frames, not the dataset's ~10 database frames, so this
+protocol builds the map a service would: every ``map_every``-th (3) frame of the first ``map_fraction``
+(60 %) of a sequence is ingested (with the exported model, no torch, in a temporary store), and every
+``query_every``-th (4) frame of the rest is a query. Ground truth by overlap: map frame j is a positive
+of query q at threshold T when model.geometry.overlap.coverage(q, j) > T (the share of q's 5 cm world
+voxels that j also holds), for T in 20 / 40 / 60 %; a query counts at T when some map frame is a positive.
+
+Each query is embedded and every map frame scored: the global cosine, and the CSCC reranker score r_s of
+the ``top_n`` (20) frames of highest cosine (the candidates the service reranks). Orders of those
+candidates, compared on the same queries:
+  global      the retrieval order (cosine)
+  local       r_s alone
+  fused@w     w * cosine + (1 - w) * r_s, w in 0.1 .. 0.9 (model.ranking)
+  served      the order the model folder ships (its reranker sidecar's ranking)
+  best_of_n   a perfect reranker of the top_n candidates (the upper bound of any reranker)
+  chance      R@1 of a random map frame (the mean share of positives)
+Recall@K = share of counted queries with a positive among the first K. Descriptor quality: the cosines
+of positive pairs (coverage > 60 %) against same-room negative pairs (coverage < 10 %) per scene, over
+the (query, map frame) and (map frame, other map frame) pairs, their AUC
+(the probability that a positive scores above a negative) and histogram (descriptor_cosines.png), and
+Recall@1..20 of global vs served over the whole map (recall_at_k.png).
+
+Ranking choice (``--choose-ranking-on NAME``): among global, local and fused@w, the order with the
+highest mean R@1 over the three thresholds on the named (validation) scenes, among the orders never
+below global at any threshold there; global always qualifies and wins ties, so the served order is never
+worse than retrieval on the validation scene. ``--write-ranking`` writes it into the model folder
+(model.ranking.write_ranking), with the figures it rests on.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from model.data.sources import open_source
+from model.geometry.overlap import coverage
+from model.ranking import RankingConfig, final_scores, write_ranking
+from service.recognizer import Recognizer
+from service.reloc_eval import SceneSpec, SceneSpecError, frame_input, scene_voxels
+from service.settings import Settings
+
+THRESHOLDS = (0.2, 0.4, 0.6)
+FUSED_WEIGHTS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
+POSITIVE, NEGATIVE = 0.6, 0.1  # coverage of a descriptor-quality positive / same-room negative
+MAX_K = 20
+
+
+@dataclass(frozen=True)
+class DenseProtocol:
+    """How a sequence becomes a map and its queries (module docstring)."""
+
+    map_fraction: float = 0.6
+    map_every: int = 3
+    query_every: int = 4
+    top_n: int = 20
+    overlap_stride: int = 4
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.map_fraction < 1.0 or self.map_every < 1 or self.query_every < 1 or self.top_n < 1:
+            raise SceneSpecError("need 0 < map_fraction < 1, map_every >= 1, query_every >= 1 and top_n >= 1")
+
+    def split(self, frames: int) -> tuple[list[int], list[int]]:
+        """(map frame indices, query frame indices) of a sequence of `frames` frames."""
+        cut = int(round(frames * self.map_fraction))
+        return list(range(0, cut, self.map_every)), list(range(cut, frames, self.query_every))
+
+
+@dataclass
+class SceneScores:
+    """One scene's queries against its map: coverage and cosines [Q x M], r_s of the candidates."""
+
+    name: str
+    map_ids: list[str]
+    query_ids: list[str]
+    coverage: np.ndarray  # [Q, M]
+    cosine: np.ndarray  # [Q, M]
+    candidates: np.ndarray  # [Q, n] map indices of the top_n by cosine, best first
+    local: np.ndarray  # [Q, n] r_s of those candidates
+    embed_ms: list[float]
+    rerank_ms: list[float]
+    # Descriptor quality also over the map's own frame pairs (i != j): a sequence without a loop has few
+    # query positives, while neighbouring map frames overlap well.
+    pair_coverage: np.ndarray  # [P] coverage of every (query or map frame, other map frame) pair
+    pair_cosine: np.ndarray  # [P]
+
+
+def ranking_candidates() -> dict[str, RankingConfig]:
+    """Every order the choice considers, global first (it wins ties)."""
+    out = {"global": RankingConfig(mode="global"), "local": RankingConfig(mode="local")}
+    out.update({f"fused@{w:.1f}": RankingConfig(mode="fused", global_weight=w) for w in FUSED_WEIGHTS})
+    return out
+
+
+def ordered(scores: SceneScores, cfg: RankingConfig) -> np.ndarray:
+    """[Q, n] map indices of the candidates in `cfg`'s order."""
+    g = np.take_along_axis(scores.cosine, scores.candidates, axis=1)
+    final = final_scores(g, scores.local, cfg)
+    return np.take_along_axis(scores.candidates, np.argsort(-final, axis=1, kind="stable"), axis=1)
+
+
+def recall(scores: SceneScores, order: np.ndarray, threshold: float, k: int) -> tuple[float, int]:
+    """(Recall@k, counted queries) of `order` [Q, >= k] at `threshold`."""
+    positive = scores.coverage > threshold
+    counted = positive.any(axis=1)
+    if not counted.any():
+        return float("nan"), 0
+    hit = np.take_along_axis(positive, order[:, :k], axis=1).any(axis=1)
+    return float(hit[counted].mean()), int(counted.sum())
+
+
+def scene_figures(scores: SceneScores, served: RankingConfig) -> dict[str, Any]:
+    """R@1 / R@3 per order and threshold, chance, best_of_n, descriptor AUC and timings of one scene."""
+    orders = {name: ordered(scores, cfg) for name, cfg in ranking_candidates().items()}
+    orders["served"] = ordered(scores, served)
+    out: dict[str, Any] = {"map_frames": len(scores.map_ids), "queries": len(scores.query_ids)}
+    for t in THRESHOLDS:
+        key = f"{int(t * 100)}"
+        positive = scores.coverage > t
+        counted = positive.any(axis=1)
+        block: dict[str, Any] = {"counted_queries": int(counted.sum())}
+        for name, order in orders.items():
+            block[name] = {"r1": recall(scores, order, t, 1)[0], "r3": recall(scores, order, t, 3)[0]}
+        block["best_of_n"] = recall(scores, scores.candidates, t, scores.candidates.shape[1])[0]
+        block["chance"] = float(positive[counted].mean()) if counted.any() else float("nan")
+        out[key] = block
+    pos = scores.pair_cosine[scores.pair_coverage > POSITIVE]
+    neg = scores.pair_cosine[scores.pair_coverage < NEGATIVE]
+    out["descriptor"] = {
+        "positives": int(pos.size),
+        "negatives": int(neg.size),
+        "auc": _auc(pos, neg),
+        "cosine_range": [float(scores.cosine.min()), float(scores.cosine.max())],
+    }
+    out["median_ms"] = {
+        "embed": float(np.median(scores.embed_ms)),
+        "rerank": float(np.median(scores.rerank_ms)),
+    }
+    return out
+
+
+def _auc(pos: np.ndarray, neg: np.ndarray) -> float | None:
+    if not pos.size or not neg.size:
+        return None
+    # Mann-Whitney: the share of (positive, negative) pairs the cosine orders correctly, ties half.
+    both = np.concatenate([pos, neg])
+    ranks = np.empty(both.size)
+    order = np.argsort(both, kind="stable")
+    ranks[order] = np.arange(1, both.size + 1)
+    for value in np.unique(both):
+        tied = both == value
+        if tied.sum() > 1:
+            ranks[tied] = ranks[tied].mean()
+    return float((ranks[: pos.size].sum() - pos.size * (pos.size + 1) / 2) / (pos.size * neg.size))
+
+
+def choose_ranking(scenes: list[SceneScores]) -> tuple[str, RankingConfig, dict[str, Any]]:
+    """The order of the module docstring's choice on `scenes` (queries pooled), with its figures."""
+    figures: dict[str, dict[str, float]] = {}
+    for name, cfg in ranking_candidates().items():
+        per_t = {}
+        for t in THRESHOLDS:
+            hits, counted = 0.0, 0
+            for s in scenes:
+                r, n = recall(s, ordered(s, cfg), t, 1)
+                if n:
+                    hits, counted = hits + r * n, counted + n
+            per_t[f"{int(t * 100)}"] = hits / counted if counted else float("nan")
+        figures[name] = per_t
+    base = figures["global"]
+    best = "global"
+    for name, per_t in figures.items():
+        never_worse = all(per_t[k] >= base[k] - 1e-12 for k in base if np.isfinite(base[k]))
+        if (
+            never_worse
+            and np.nanmean(list(per_t.values())) > np.nanmean(list(figures[best].values())) + 1e-12
+        ):
+            best = name
+    return best, ranking_candidates()[best], figures
+
+
+def _score_scene(
+    rec: Recognizer, spec: SceneSpec, proto: DenseProtocol, progress: Callable[[str], None]
+) -> SceneScores:
+    if spec.query_source is not None:
+        raise SceneSpecError(f"{spec.name}: the dense protocol splits one sequence (no '+QUERY' part)")
+    src = open_source(*spec.map_source)
+    map_idx, query_idx = proto.split(len(src))
+    if len(map_idx) < 2 or not query_idx:
+        raise SceneSpecError(
+            f"{spec.name}: {len(src)} frames give {len(map_idx)} map frames and {len(query_idx)} queries"
+        )
+    map_frames = [src[i] for i in map_idx]
+    rec.create_map(spec.name)
+    for i in range(0, len(map_frames), 16):
+        batch = [frame_input(f, with_pose=True) for f in map_frames[i : i + 16]]
+        result = rec.ingest(spec.name, batch)
+        if result.stored != len(batch):
+            bad = [o for o in result.outcomes if not o.stored]
+            raise SceneSpecError(f"{spec.name}: map frames rejected: {bad[:3]}")
+    map_ids = [frame_input(f, with_pose=False).frame_id for f in map_frames]
+    col = {fid: j for j, fid in enumerate(map_ids)}
+    map_vox = [scene_voxels(f, proto.overlap_stride) for f in map_frames]
+    m = len(map_ids)
+    n = min(proto.top_n, m)
+    covs, cosines, cands, locals_, query_ids, embed_ms, rerank_ms = [], [], [], [], [], [], []
+    for i in query_idx:
+        q = src[i]
+        vox = scene_voxels(q, proto.overlap_stride)
+        covs.append([coverage(vox, v) if len(vox) else 0.0 for v in map_vox])
+        # One reranked query over the whole map gives every cosine and every r_s; the orders use the
+        # r_s of the top_n by cosine only, as the service reranks.
+        res = rec.localize(spec.name, frame_input(q, with_pose=False), top_n=m, top_k=m, return_pose=False)
+        cos = np.full(m, -np.inf)
+        loc = np.zeros(m)
+        for match in res.matches:
+            cos[col[match.frame_id]] = match.global_score
+            loc[col[match.frame_id]] = match.score
+        top = np.argsort(-cos, kind="stable")[:n]
+        cosines.append(cos)
+        cands.append(top)
+        locals_.append(loc[top])
+        query_ids.append(q.frame_id)
+        embed_ms.append(res.timing_ms.get("embed", 0.0))
+        rerank_ms.append(res.timing_ms.get("rerank", 0.0) * n / m)
+    pair_cov, pair_cos = [], []
+    for j, f in enumerate(map_frames):
+        res = rec.localize(
+            spec.name, frame_input(f, with_pose=False), top_n=m, top_k=m, rerank=False, return_pose=False
+        )
+        for match in res.matches:
+            k = col[match.frame_id]
+            if k != j:
+                pair_cov.append(coverage(map_vox[j], map_vox[k]) if len(map_vox[j]) else 0.0)
+                pair_cos.append(match.global_score)
+    covs_a, cos_a = np.asarray(covs), np.asarray(cosines)
+    pair_cov += list(covs_a.ravel())
+    pair_cos += list(cos_a.ravel())
+    progress(f"{spec.name}: {m} map frames, {len(query_ids)} queries")
+    return SceneScores(
+        spec.name,
+        map_ids,
+        query_ids,
+        covs_a,
+        cos_a,
+        np.asarray(cands),
+        np.asarray(locals_),
+        embed_ms,
+        rerank_ms,
+        np.asarray(pair_cov),
+        np.asarray(pair_cos),
+    )
+
+
+def evaluate_retrieval(
+    model_dir: Path,
+    scenes: list[SceneSpec],
+    out: Path,
+    *,
+    choose_on: list[str] | None = None,
+    write: bool = False,
+    proto: DenseProtocol | None = None,
+    command: str = "",
+    progress: Callable[[str], None] = print,
+) -> dict[str, Any]:
+    """Run the protocol; write report.json and the PNGs; return the report."""
+    proto = DenseProtocol() if proto is None else proto
+    choose_on = list(choose_on or [])
+    names = [s.name for s in scenes]
+    if len(set(names)) != len(names):
+        raise SceneSpecError("scene names must be unique")
+    unknown = sorted(set(choose_on) - set(names))
+    if unknown:
+        raise SceneSpecError(f"--choose-ranking-on names no --scene: {', '.join(unknown)}")
+    if write and not choose_on:
+        raise SceneSpecError("--write-ranking needs --choose-ranking-on (the validation scenes)")
+    out.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="placerec-retrieval-") as tmp:
+        settings = Settings(store=Path(tmp), model_dir=model_dir, refresh_interval_s=0, max_top_n=100_000)
+        served = Recognizer.open(settings)
+        try:
+            shipped = served.runtime.ranking
+            local = Recognizer(
+                served.runtime.with_ranking(RankingConfig(mode="local")),
+                served.store,
+                served.config,
+                served.metrics,
+                served.pose_step,
+            )
+            scores = {s.name: _score_scene(local, s, proto, progress) for s in scenes}
+        finally:
+            served.close()
+    chosen = None
+    if choose_on:
+        name, cfg, figures = choose_ranking([scores[n] for n in choose_on])
+        chosen = {"order": name, "ranking": dataclasses.asdict(cfg), "r1_on_choice_scenes": figures}
+        if write:
+            provenance = {
+                "chosen": name,
+                "scenes": {
+                    n: dataclasses.asdict(s) for n, s in zip(names, scenes, strict=True) if n in choose_on
+                },
+                "protocol": dataclasses.asdict(proto),
+                "r1": figures,
+                "rule": "highest mean R@1 over overlap > 20/40/60 % among orders never below global",
+                "date": time.strftime("%Y-%m-%d"),
+                "command": command,
+            }
+            progress(f"wrote {write_ranking(model_dir, cfg, provenance)}")
+            shipped = cfg
+    report = {
+        "protocol": dataclasses.asdict(proto),
+        "scenes": {s.name: dataclasses.asdict(s) for s in scenes},
+        "served_ranking": dataclasses.asdict(shipped),
+        "choice": chosen,
+        "results": {n: scene_figures(s, shipped) for n, s in scores.items()},
+        "total_s": round(time.perf_counter() - started, 1),
+        "command": command,
+    }
+    (out / "report.json").write_text(json.dumps(report, indent=1, default=float) + "\n")
+    _plot(scores, shipped, out)
+    return report
+
+
+def _plot(scores: dict[str, SceneScores], served: RankingConfig, out: Path) -> None:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return
+    names = list(scores)
+    fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 3.4), squeeze=False)
+    for ax, name in zip(axes[0], names, strict=True):
+        s = scores[name]
+        pos, neg = s.pair_cosine[s.pair_coverage > POSITIVE], s.pair_cosine[s.pair_coverage < NEGATIVE]
+        lo = float(min(pos.min(initial=1.0), neg.min(initial=1.0)))
+        bins = np.linspace(lo, 1.0, 40)
+        ax.hist(neg, bins=bins, alpha=0.6, density=True, label=f"negatives (< {NEGATIVE:.0%}), {neg.size}")
+        ax.hist(pos, bins=bins, alpha=0.6, density=True, label=f"positives (> {POSITIVE:.0%}), {pos.size}")
+        ax.set_title(name)
+        ax.set_xlabel("global cosine")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "descriptor_cosines.png", dpi=110)
+    plt.close(fig)
+    fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 3.4), squeeze=False)
+    ks = np.arange(1, MAX_K + 1)
+    for ax, name in zip(axes[0], names, strict=True):
+        s = scores[name]
+        full = np.argsort(-s.cosine, axis=1, kind="stable")
+        # The served order reranks the top_n; the rest of the map follows in retrieval order.
+        served_full = np.concatenate([ordered(s, served), full[:, s.candidates.shape[1] :]], axis=1)
+        for t in (0.2, 0.6):
+            for label, order in (("global", full), ("served", served_full)):
+                ys = [recall(s, order, t, int(k))[0] for k in ks if k <= order.shape[1]]
+                ax.plot(ks[: len(ys)], ys, label=f"{label}, overlap > {t:.0%}")
+        ax.set_title(name)
+        ax.set_xlabel("K")
+        ax.set_ylabel("Recall@K")
+        ax.set_ylim(0, 1.02)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "recall_at_k.png", dpi=110)
+    plt.close(fig)
+
+
+def report_table(report: dict[str, Any]) -> str:
+    """R@1 / R@3 per scene and threshold as a Markdown table (model card, README)."""
+    lines = [
+        "| scene | overlap > | queries | chance R@1 | global R@1 / R@3 | CSCC (local) R@1 / R@3 | "
+        "served R@1 / R@3 | best of top-n |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for scene, fig in report["results"].items():
+        for t in THRESHOLDS:
+            b = fig[f"{int(t * 100)}"]
+            lines.append(
+                f"| {scene} | {t:.0%} | {b['counted_queries']} | {b['chance']:.3f} | "
+                f"{b['global']['r1']:.3f} / {b['global']['r3']:.3f} | "
+                f"{b['local']['r1']:.3f} / {b['local']['r3']:.3f} | "
+                f"{b['served']['r1']:.3f} / {b['served']['r3']:.3f} | {b['best_of_n']:.3f} |"
+            )
+    return "\n".join(lines)

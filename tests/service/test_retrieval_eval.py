@@ -1,0 +1,193 @@
+"""`placerec eval --retrieval` (service/retrieval_eval.py): the dense protocol's split, Recall@K and the
+ranking choice on hand-made scores, the "global" ranking a model folder may ship (served without the
+reranker), and one real run on a shared sequence that writes the choice into a model folder copy."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from model.ranking import RankingConfig, final_scores
+from service.cli.app import app
+from service.reloc_eval import SceneSpecError
+from service.retrieval_eval import (
+    DenseProtocol,
+    SceneScores,
+    choose_ranking,
+    ordered,
+    recall,
+    scene_figures,
+)
+
+
+def test_the_dense_protocol_maps_every_third_frame_of_the_first_60_percent() -> None:
+    map_idx, query_idx = DenseProtocol().split(100)
+    assert map_idx == list(range(0, 60, 3))
+    assert query_idx == list(range(60, 100, 4))
+    assert not set(map_idx) & set(query_idx)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [{"map_fraction": 0.0}, {"map_fraction": 1.0}, {"map_every": 0}, {"query_every": 0}, {"top_n": 0}],
+)
+def test_a_bad_dense_protocol_raises(kwargs: dict) -> None:
+    with pytest.raises(SceneSpecError):
+        DenseProtocol(**kwargs)
+
+
+def _scores(coverage: list[list[float]], cosine: list[list[float]], local: list[list[float]]) -> SceneScores:
+    """Queries against a map, every map frame a candidate (top_n = M)."""
+    cov, cos = np.asarray(coverage, dtype=float), np.asarray(cosine, dtype=float)
+    cands = np.argsort(-cos, axis=1, kind="stable")
+    loc = np.take_along_axis(np.asarray(local, dtype=float), cands, axis=1)
+    q, m = cov.shape
+    return SceneScores(
+        "s",
+        [f"m{j}" for j in range(m)],
+        [f"q{i}" for i in range(q)],
+        cov,
+        cos,
+        cands,
+        loc,
+        [1.0],
+        [1.0],
+        cov.ravel(),
+        cos.ravel(),
+    )
+
+
+# Query 0: the best frame by overlap (m1, 0.7) is second by cosine; the reranker puts it first.
+# Query 1: retrieval is right (m0, 0.5); the reranker prefers m2, which overlaps by only 0.1.
+COVERAGE = [[0.3, 0.7, 0.0], [0.5, 0.0, 0.1]]
+COSINE = [[0.99, 0.98, 0.5], [0.99, 0.5, 0.98]]
+LOCAL = [[0.2, 0.9, 0.1], [0.3, 0.1, 0.8]]
+
+
+def test_recall_counts_only_queries_with_a_positive_at_the_threshold() -> None:
+    s = _scores(COVERAGE, COSINE, LOCAL)
+    glob = ordered(s, RankingConfig(mode="global"))
+    assert glob.tolist() == [[0, 1, 2], [0, 2, 1]]
+    assert recall(s, glob, 0.2, 1) == (1.0, 2)  # both queries' top frame overlaps > 20 %
+    assert recall(s, glob, 0.6, 1) == (0.0, 1)  # only query 0 has a positive at 60 %; m0 is not one
+    assert recall(s, glob, 0.6, 2) == (1.0, 1)
+    local = ordered(s, RankingConfig(mode="local"))
+    assert local.tolist() == [[1, 0, 2], [2, 0, 1]]
+    assert recall(s, local, 0.2, 1) == (0.5, 2)
+    assert recall(s, local, 0.6, 1) == (1.0, 1)
+    assert np.isnan(recall(s, glob, 0.9, 1)[0])
+
+
+def test_the_choice_never_takes_an_order_below_global_at_some_threshold() -> None:
+    # local wins at 60 % but loses at 20 %: global (which never loses to itself) is chosen.
+    name, cfg, figures = choose_ranking([_scores(COVERAGE, COSINE, LOCAL)])
+    assert figures["local"]["60"] > figures["global"]["60"]
+    assert figures["local"]["20"] < figures["global"]["20"]
+    assert name == "global" and cfg.mode == "global"
+
+
+def test_the_choice_takes_a_reranker_that_is_better_and_never_worse() -> None:
+    # The same queries, but the reranker is right on query 1 too: local and some fused weights win.
+    local = [[0.2, 0.9, 0.1], [0.9, 0.1, 0.3]]
+    name, cfg, figures = choose_ranking([_scores(COVERAGE, COSINE, local)])
+    assert name != "global" and cfg.mode in ("local", "fused")
+    for t in ("20", "40", "60"):
+        assert figures[name][t] >= figures["global"][t]
+    assert np.nanmean(list(figures[name].values())) > np.nanmean(list(figures["global"].values()))
+
+
+def test_ties_keep_the_retrieval_order() -> None:
+    name, _, _ = choose_ranking([_scores(COVERAGE, COSINE, COSINE)])
+    assert name == "global"
+
+
+def test_scene_figures_report_chance_best_of_n_and_the_descriptor_auc() -> None:
+    s = _scores(COVERAGE, COSINE, LOCAL)
+    fig = scene_figures(s, RankingConfig(mode="fused", global_weight=0.5))
+    assert fig["20"]["counted_queries"] == 2
+    assert fig["20"]["chance"] == pytest.approx((2 / 3 + 1 / 3) / 2)
+    assert fig["60"]["best_of_n"] == 1.0
+    # The one positive pair (0.7) has cosine 0.98; negatives (< 10 %) 0.5, 0.5: always ordered right.
+    assert fig["descriptor"]["auc"] == 1.0
+
+
+def test_the_global_mode_scores_by_the_cosine() -> None:
+    g, r = np.array([0.9, 0.8]), np.array([0.1, 0.7])
+    assert final_scores(g, r, RankingConfig(mode="global")).tolist() == [0.9, 0.8]
+
+
+def _eval(*args: str) -> tuple[int, str]:
+    result = CliRunner().invoke(app, ["eval", *args])
+    return result.exit_code, result.output
+
+
+def test_retrieval_and_pose_together_exit_2() -> None:
+    code, out = _eval("--retrieval", "--pose", "--scene", "a=tum:/nowhere")
+    assert code == 2 and "--retrieval and --pose" in out
+
+
+def test_write_ranking_without_a_choice_scene_exits_2(tmp_path) -> None:
+    code, out = _eval("--retrieval", "--write-ranking", "--scene", "a=tum:/nowhere", "--out", str(tmp_path))
+    assert code == 2 and "--choose-ranking-on" in out
+
+
+@pytest.mark.slow
+@pytest.mark.data
+def test_a_real_run_writes_the_chosen_ranking_and_the_service_follows_it(
+    shared_data, trained_model, tmp_path
+) -> None:
+    model = tmp_path / "model"
+    shutil.copytree(trained_model, model)
+    seq = shared_data / "tum/rgbd_dataset_freiburg3_cabinet_keyframes"
+    out = tmp_path / "report"
+    code, text = _eval(
+        "--retrieval",
+        "--scene",
+        f"cabinet=tum:{seq}",
+        "--choose-ranking-on",
+        "cabinet",
+        "--write-ranking",
+        "--model-dir",
+        str(model),
+        "--out",
+        str(out),
+    )
+    assert code == 0, text
+    report = json.loads((out / "report.json").read_text())
+    fig = report["results"]["cabinet"]
+    assert fig["map_frames"] == 12 and fig["queries"] == 6  # 58 frames: 0..33 step 3; 35..57 step 4
+    sidecar = json.loads((model / "reranker.onnx.json").read_text())
+    chosen = report["choice"]["order"]
+    assert sidecar["ranking_provenance"]["chosen"] == chosen
+    assert sidecar["ranking"]["mode"] == report["choice"]["ranking"]["mode"]
+    # On the scene it was chosen on, the served order is never below retrieval.
+    for t in ("20", "40", "60"):
+        served, glob = fig[t]["served"]["r1"], fig[t]["global"]["r1"]
+        assert np.isnan(glob) or served >= glob
+    assert (out / "descriptor_cosines.png").is_file() and (out / "recall_at_k.png").is_file()
+
+
+def test_a_model_folder_that_ships_the_global_ranking_is_served_in_retrieval_order(
+    model_dir, make_app, tmp_path
+) -> None:
+    from wire_frames import query_of, synthetic_frame
+
+    from model.ranking import write_ranking
+
+    model = tmp_path / "model"
+    shutil.copytree(model_dir, model)
+    write_ranking(model, RankingConfig(mode="global"), {"chosen": "global", "test": True})
+    client = make_app(model_dir=model)
+    assert client.post("/v1/maps", json={"map_id": "office"}).status_code == 201
+    frames = [synthetic_frame(seed, frame_id=f"f{seed}") for seed in range(4)]
+    assert client.post("/v1/maps/office/frames", json={"frames": frames}).status_code == 200
+    body = client.post(
+        "/v1/maps/office/localize", json={**query_of(frames[1]), "top_n": 4, "top_k": 4, "return_pose": False}
+    ).json()
+    scores = [m["score"] for m in body["matches"]]
+    assert scores == [m["global_score"] for m in body["matches"]]
+    assert scores == sorted(scores, reverse=True) and body["matches"][0]["frame_id"] == "f1"
