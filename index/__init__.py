@@ -22,7 +22,8 @@ Public API (names stable; see each docstring):
           id replaces the frame), delete_frames, rollback(v), compact(); export(path) -> one file
           checks: verify() -> VerifyReport (deep); open_report: OpenReport (what the open verified, index
           source); wait_verified() (verify mode "background")
-  MapView the same reads, pinned to one acknowledged version (search + fetch see the same frames)
+  MapView the same reads, pinned to one acknowledged version (search + fetch see the same frames);
+          all_poses() -> Poses (every frame's pose and timestamp, one scan; for drawing the map)
   FrameRecord, Intrinsics, Keypoints   what is stored per frame (shapes in FrameRecord's docstring)
   MapConfig (shapes, model fingerprint, keypoint_bytes / max_keypoints, IndexConfig), OpenOptions
       (verify mode, threads, caches). Maps created before keypoints existed read as keypoint_bytes = 0:
@@ -59,7 +60,7 @@ from index.map import Map, VerifyReport, VersionInfo
 from index.names import MAP_NAME_PATTERN
 from index.records import FrameRecord, Intrinsics, Keypoints
 from index.store import MapInfo, MapStore
-from index.view import Centres, Geometry, MapView, OpenReport, SearchHit
+from index.view import Centres, Geometry, MapView, OpenReport, Poses, SearchHit
 
 __all__ = [
     "MAP_NAME_PATTERN",
@@ -87,6 +88,7 @@ __all__ = [
     "ModelMismatch",
     "OpenOptions",
     "OpenReport",
+    "Poses",
     "SearchHit",
     "StoreError",
     "VerifyReport",

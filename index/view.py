@@ -93,6 +93,18 @@ class Geometry:
 
 
 @dataclass(frozen=True)
+class Poses:
+    """Every frame's pose and timestamp of one version, in storage order (for drawing a map).
+
+    poses [N x 4 x 4] float64 camera->map; timestamps in seconds or None.
+    """
+
+    frame_ids: tuple[str, ...]
+    poses: np.ndarray
+    timestamps: tuple[float | None, ...]
+
+
+@dataclass(frozen=True)
 class ViewContext:
     """What every view of one opened map shares."""
 
@@ -324,6 +336,23 @@ class MapView:
             if bad:
                 raise _digest_mismatch(self._ctx, "keypoints", bad)
         return [keypoints[i] for i in inverse]
+
+    def all_poses(self) -> Poses:
+        """Pose and timestamp of every frame of this version, in one scan of those two columns.
+
+        The rows' record digests are not checked here: they also cover the stored points, so checking
+        them would read the whole map; the keys are checked against the id mapping, and with verify
+        "full" (the default) or "background" the data files themselves are hashed.
+        """
+        self._guard()
+        with lance_errors(self.name, "scan poses"):
+            table = self.dataset.to_table(columns=["key", "timestamp", "pose"])
+        if not np.array_equal(table.column("key").to_numpy(), self.rows.keys):
+            raise CorruptMapError(self.name, "pose scan disagrees with the id mapping", "records.lance")
+        poses = fixed_to_numpy(table, "pose", np.float64, (4, 4))
+        poses.setflags(write=False)
+        timestamps = tuple(table.column("timestamp").to_pylist())
+        return Poses(tuple(self.rows.frame_ids), poses, timestamps)
 
     def get_frame(self, frame_id: str) -> FrameRecord:
         """The full stored record of one frame (raises `FrameNotFound`)."""

@@ -356,6 +356,13 @@ class Recognizer:
         """Frame count, version, model fingerprint of a map. Raises NotFound."""
         return self._summary(map_id)
 
+    def snapshot(self, map_id: str) -> MapView:
+        """The map's current version, read-only, for readers beside the query path (the viewer's
+        trajectory and cloud); served whatever model encoded it. Raises NotFound."""
+        m = self._map(map_id)
+        with _store_errors():
+            return m.snapshot()
+
     def delete_map(self, map_id: str) -> None:
         """Delete a map and every version of it. Raises NotFound."""
         with self._lock:

@@ -19,6 +19,8 @@ from service.auth import ApiKeys
 from service.metrics import ServiceMetrics
 from service.recognizer import Recognizer
 from service.rest.access import AccessMiddleware
+from service.rest.api_docs import STATIC_URL, static_files
+from service.rest.api_docs import router as docs_router
 from service.rest.body_limit import BodyLimitMiddleware
 from service.rest.context import RestContext
 from service.rest.problems import install_problem_handlers
@@ -27,6 +29,7 @@ from service.rest.routes_localize import router as localize_router
 from service.rest.routes_maps import router as maps_router
 from service.rest.routes_ops import router as ops_router
 from service.rest.routes_points import router as points_router
+from service.rest.routes_viewer import router as viewer_router
 from service.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -80,6 +83,9 @@ def create_app(
         version=version("placerec"),
         description=DESCRIPTION,
         lifespan=lifespan,
+        # /docs is served from packaged assets (service/rest/api_docs.py), not from a CDN.
+        docs_url=None,
+        redoc_url=None,
     )
     app.state.ctx = ctx
     install_problem_handlers(app)
@@ -88,6 +94,10 @@ def create_app(
     app.include_router(frames_router)
     app.include_router(localize_router)
     app.include_router(points_router)
+    # The map viewer, its reads, and /docs, with their packaged static files.
+    app.include_router(viewer_router)
+    app.include_router(docs_router)
+    app.mount(STATIC_URL, static_files(), name="static")
     # Last added runs first: the access middleware sees (and ids) every response, the 413s included.
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
     app.add_middleware(AccessMiddleware, metrics=metrics)
