@@ -30,8 +30,8 @@ _DEPTH_MODES = ("I;16", "I;16L", "I;16B", "I;16N", "I")
 _COLOUR_MODES = ("RGB", "RGBA", "L", "LA", "P", "CMYK", "YCbCr")
 # No camera has a focal length below a thousandth of a pixel or intrinsics beyond ten million pixels;
 # such values would only overflow the back-projection (x = (u - cx) / fx * z) into inf/NaN.
-_MIN_FOCAL = 1e-3
-_MAX_PIXELS = 1e7
+MIN_FOCAL = 1e-3
+MAX_PIXELS = 1e7
 
 
 @dataclass(frozen=True)
@@ -121,11 +121,11 @@ def decode_intrinsics(values: object) -> Intrinsics:
     for name in ("intrinsics.fx", "intrinsics.fy"):
         if numbers[name] <= 0:
             raise InvalidInput(f"{name} must be > 0, got {numbers[name]}", name)
-        if not _MIN_FOCAL <= numbers[name] <= _MAX_PIXELS:
-            raise InvalidInput(f"{name} must lie in [{_MIN_FOCAL:g}, {_MAX_PIXELS:g}] pixels", name)
+        if not MIN_FOCAL <= numbers[name] <= MAX_PIXELS:
+            raise InvalidInput(f"{name} must lie in [{MIN_FOCAL:g}, {MAX_PIXELS:g}] pixels", name)
     for name in ("intrinsics.cx", "intrinsics.cy"):
-        if abs(numbers[name]) > _MAX_PIXELS:
-            raise InvalidInput(f"{name} must lie in [-{_MAX_PIXELS:g}, {_MAX_PIXELS:g}] pixels", name)
+        if abs(numbers[name]) > MAX_PIXELS:
+            raise InvalidInput(f"{name} must lie in [-{MAX_PIXELS:g}, {MAX_PIXELS:g}] pixels", name)
     try:
         return Intrinsics(*numbers.values())
     except GeometryError as exc:

@@ -7,10 +7,15 @@ so tests and several apps in one process never collide).
                                                    rerank, pose, store (operation: ingest | localize)
     frames_ingested_total{outcome}                 stored | rejected
     localize_status_total{status}                  LOCALIZED | NOT_LOCALIZED
-    map_frames{map}                                frames per open map
+    open_maps, open_map_frames                     how many maps are open, frames in them (aggregates)
+    map_frames{map}                                frames per open map, only for maps the scraper's key
+                                                   may read (every map when authentication is off)
 """
 
 from __future__ import annotations
+
+import threading
+from collections.abc import Callable, Iterator
 
 from prometheus_client import (
     CONTENT_TYPE_LATEST,
@@ -62,8 +67,16 @@ class ServiceMetrics:
             ("status",),
             registry=self.registry,
         )
+        # Per-map series name maps, so they are rendered apart and only where the key may read them.
+        self._per_map = CollectorRegistry(auto_describe=True)
         self.map_frames = Gauge(
-            "placerec_map_frames", "Frames in each open map.", ("map",), registry=self.registry
+            "placerec_map_frames", "Frames in each open map.", ("map",), registry=self._per_map
+        )
+        self._sizes: dict[str, int] = {}
+        self._sizes_lock = threading.Lock()
+        self._open_maps = Gauge("placerec_open_maps", "Maps open in the server.", registry=self.registry)
+        self._open_frames = Gauge(
+            "placerec_open_map_frames", "Frames in all open maps.", registry=self.registry
         )
 
     def observe_stages(self, operation: str, timing_ms: dict[str, float]) -> None:
@@ -79,14 +92,35 @@ class ServiceMetrics:
 
     def set_map_size(self, map_id: str, frames: int | None) -> None:
         """Set a map's frame count (None removes the series, for a deleted map)."""
-        if frames is None:
-            try:
-                self.map_frames.remove(map_id)
-            except KeyError:
-                pass
-        else:
-            self.map_frames.labels(map_id).set(frames)
+        with self._sizes_lock:
+            if frames is None:
+                self._sizes.pop(map_id, None)
+                try:
+                    self.map_frames.remove(map_id)
+                except KeyError:
+                    pass
+            else:
+                self._sizes[map_id] = frames
+                self.map_frames.labels(map_id).set(frames)
+            self._open_maps.set(len(self._sizes))
+            self._open_frames.set(sum(self._sizes.values()))
 
-    def render(self) -> tuple[bytes, str]:
-        """The Prometheus text exposition and its content type."""
-        return generate_latest(self.registry), CONTENT_TYPE_LATEST
+    def render(self, may_read: Callable[[str], bool] | None = None) -> tuple[bytes, str]:
+        """The Prometheus text exposition and its content type; per-map series only for the maps
+        `may_read` accepts (None: all)."""
+        per_map = CollectorRegistry(auto_describe=False)
+        per_map.register(_MapFilter(self._per_map, may_read or (lambda _: True)))
+        return generate_latest(self.registry) + generate_latest(per_map), CONTENT_TYPE_LATEST
+
+
+class _MapFilter:
+    """A collector of `registry`'s metrics keeping the samples whose `map` label passes `keep`."""
+
+    def __init__(self, registry: CollectorRegistry, keep: Callable[[str], bool]) -> None:
+        self._registry = registry
+        self._keep = keep
+
+    def collect(self) -> Iterator:
+        for metric in self._registry.collect():
+            metric.samples = [s for s in metric.samples if self._keep(s.labels.get("map", ""))]
+            yield metric

@@ -602,7 +602,8 @@ class Recognizer:
         `check(stage)` runs before every stage (a transport's deadline); what it raises ends the query.
         """
         top_n = self.config.top_n if top_n is None else int(top_n)
-        top_k = self.config.top_k if top_k is None else int(top_k)
+        # The default never exceeds the top_n asked for: {"top_n": 3} returns 3 matches.
+        top_k = min(self.config.top_k, top_n) if top_k is None else int(top_k)
         if not 1 <= top_n <= self.config.max_top_n:
             raise InvalidInput(f"top_n must be in 1..{self.config.max_top_n}, got {top_n}", "top_n")
         if not 1 <= top_k <= top_n:

@@ -34,6 +34,7 @@ from grpc_reflection.v1alpha import reflection
 from proto.placerec.v1 import placerec_pb2 as pb
 from proto.placerec.v1 import placerec_pb2_grpc as pb_grpc
 from service.auth import ApiKeys
+from service.grpc.credentials import AuthenticationInterceptor
 from service.grpc.servicer import PlaceRecognitionServicer
 from service.metrics import ServiceMetrics
 from service.settings import Settings
@@ -107,7 +108,9 @@ async def serve(
     if api_keys is None:
         api_keys = ApiKeys.of_settings(settings)
     metrics = metrics or recognizer.metrics
-    server = grpc.aio.server(options=server_options(settings))
+    # The key is checked from the metadata before any message of the call is parsed.
+    interceptor = AuthenticationInterceptor(api_keys, metrics, f"/{SERVICE_NAME}/")
+    server = grpc.aio.server(options=server_options(settings), interceptors=[interceptor])
     pb_grpc.add_PlaceRecognitionServicer_to_server(
         PlaceRecognitionServicer(
             recognizer, executor, metrics, api_keys, stream_window=settings.worker_threads

@@ -9,7 +9,13 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from service.metrics import ServiceMetrics
 from service.rest.problems import problem_response
-from service.rest.request_id import HEADER, bind_request_id, choose_request_id, reset_request_id
+from service.rest.request_id import (
+    HEADER,
+    bind_request_id,
+    choose_request_id,
+    log_safe,
+    reset_request_id,
+)
 
 log = logging.getLogger("placerec.access")
 
@@ -51,7 +57,9 @@ class AccessMiddleware:
             except Exception:
                 # A defect: answer it here, inside the request's context, so the 500 problem carries
                 # the request id (header and body) that the log line below names.
-                log.exception("unexpected error on %s %s", scope.get("method", "-"), scope.get("path", "-"))
+                log.exception(
+                    "unexpected error on %s %s", scope.get("method", "-"), log_safe(scope.get("path", "-"))
+                )
                 if started:
                     raise
                 response = problem_response(
@@ -69,7 +77,7 @@ class AccessMiddleware:
             log.info(
                 "%s %s %d %.1fms",
                 scope.get("method", "-"),
-                scope.get("path", "-"),
+                log_safe(scope.get("path", "-")),
                 status,
                 seconds * 1000.0,
             )

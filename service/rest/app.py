@@ -21,8 +21,10 @@ from service.recognizer import Recognizer
 from service.rest.access import AccessMiddleware
 from service.rest.api_docs import STATIC_URL, static_files
 from service.rest.api_docs import router as docs_router
+from service.rest.authentication import AuthenticationMiddleware
 from service.rest.body_limit import BodyLimitMiddleware
 from service.rest.context import RestContext
+from service.rest.openapi import install_openapi_limits
 from service.rest.problems import install_problem_handlers
 from service.rest.routes_frames import router as frames_router
 from service.rest.routes_localize import router as localize_router
@@ -98,7 +100,10 @@ def create_app(
     app.include_router(viewer_router)
     app.include_router(docs_router)
     app.mount(STATIC_URL, static_files(), name="static")
-    # Last added runs first: the access middleware sees (and ids) every response, the 413s included.
+    install_openapi_limits(app, settings)
+    # Last added runs first: the access middleware sees (and ids) every response, the 401s and 413s
+    # included; the key is checked before the body limit starts reading the body.
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
+    app.add_middleware(AuthenticationMiddleware, keys=ctx.keys)
     app.add_middleware(AccessMiddleware, metrics=metrics)
     return app

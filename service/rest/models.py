@@ -10,6 +10,17 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from index.names import MAP_NAME_PATTERN, MAX_FRAME_ID_LENGTH
+from service.decode import MAX_PIXELS, MIN_FOCAL
+
+# Hard caps of the schema; the served OpenAPI document states the (lower) configured limits
+# (service/rest/openapi.py), which the routes enforce with 413.
+MAX_FRAMES_CAP = 1024
+MAX_TOP_CAP = 10_000
+MAP_ID_PATTERN = MAP_NAME_PATTERN.pattern
+# What the store accepts as a frame id: 1-256 characters, no control characters.
+FRAME_ID_PATTERN = rf"^[^\x00-\x1f\x7f]{{1,{MAX_FRAME_ID_LENGTH}}}$"
+
 # Non-finite floats (JSON NaN / Infinity, which Python's parser accepts) are refused at the schema.
 _STRICT = ConfigDict(extra="forbid", allow_inf_nan=False)
 
@@ -20,10 +31,10 @@ class IntrinsicsIn(BaseModel):
     """Pinhole intrinsics of the depth image, pixels."""
 
     model_config = _STRICT
-    fx: float = Field(gt=0, description="Focal length x, pixels (> 0).")
-    fy: float = Field(gt=0, description="Focal length y, pixels (> 0).")
-    cx: float = Field(description="Principal point x, pixels.")
-    cy: float = Field(description="Principal point y, pixels.")
+    fx: float = Field(ge=MIN_FOCAL, le=MAX_PIXELS, description="Focal length x, pixels.")
+    fy: float = Field(ge=MIN_FOCAL, le=MAX_PIXELS, description="Focal length y, pixels.")
+    cx: float = Field(ge=-MAX_PIXELS, le=MAX_PIXELS, description="Principal point x, pixels.")
+    cy: float = Field(ge=-MAX_PIXELS, le=MAX_PIXELS, description="Principal point y, pixels.")
 
 
 class PointsIn(BaseModel):
@@ -55,7 +66,11 @@ class FrameIn(FrameFields):
     """One frame to add to a map (a pose is required)."""
 
     frame_id: str | None = Field(
-        None, min_length=1, max_length=256, description="The frame's id in the map (default: generated)."
+        None,
+        min_length=1,
+        max_length=MAX_FRAME_ID_LENGTH,
+        pattern=FRAME_ID_PATTERN,
+        description="The frame's id in the map (default: generated); no control characters.",
     )
     pose: Pose16 = Field(min_length=16, max_length=16, description="Row-major 4x4 camera->map, metres.")
 
@@ -64,16 +79,20 @@ class IngestRequest(BaseModel):
     """Frames to add to a map in one commit."""
 
     model_config = _STRICT
-    frames: list[FrameIn] = Field(min_length=1, description="The frames (at most max_frames_per_request).")
+    frames: list[FrameIn] = Field(
+        min_length=1, max_length=MAX_FRAMES_CAP, description="The frames (at most max_frames_per_request)."
+    )
 
 
 class LocalizeRequest(FrameFields):
     """A query frame and how to answer it."""
 
     top_n: int | None = Field(
-        None, ge=1, le=10_000, description="Retrieval candidates reranked (default 20)."
+        None, ge=1, le=MAX_TOP_CAP, description="Retrieval candidates reranked (default 20)."
     )
-    top_k: int | None = Field(None, ge=1, le=10_000, description="Matches returned (default 5, <= top_n).")
+    top_k: int | None = Field(
+        None, ge=1, le=MAX_TOP_CAP, description="Matches returned (<= top_n; default min(5, top_n))."
+    )
     rerank: bool = Field(True, description="Rerank the candidates with CSCC (else: global order).")
     return_pose: bool = Field(True, description="Estimate the query camera's pose in the map.")
 
@@ -82,7 +101,12 @@ class CreateMapRequest(BaseModel):
     """A new, empty map."""
 
     model_config = _STRICT
-    map_id: str = Field(min_length=1, max_length=64, description="Lower-case letters, digits, `_ . -`.")
+    map_id: str = Field(
+        min_length=1,
+        max_length=64,
+        pattern=MAP_ID_PATTERN,
+        description="Lower-case letters, digits, `_ . -`; starts with a letter or digit.",
+    )
 
 
 class MapOut(BaseModel):
@@ -239,4 +263,7 @@ class Problem(BaseModel):
     instance: str | None = None
     field: str | None = Field(None, description="The request field at fault, when there is one.")
     request_id: str | None = None
-    errors: list[dict] | None = Field(None, description="Per-field (validation) or per-frame details.")
+    errors: list[dict] | None = Field(
+        None, description="Per-field (validation, at most 20) or per-frame details."
+    )
+    errors_omitted: int | None = Field(None, description="Validation errors left out of `errors`.")

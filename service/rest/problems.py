@@ -1,8 +1,10 @@
 """RFC 9457 problem details for every error the REST app returns (application/problem+json).
 
 Service errors carry their own status and field; FastAPI's request validation errors become 422 with
-the failing fields; unknown routes, wrong methods and other HTTP errors keep their status; anything
-unexpected becomes a 500 problem (logged with the request id), never an HTML or plain-text page.
+the failing fields (at most MAX_LISTED_ERRORS of them, and the count of the rest, so a body of 300 000
+bad items cannot make a 300 000-entry answer); unknown routes and other HTTP errors keep their status;
+a wrong method answers 405 with `Allow` listing every method the path has; anything unexpected becomes
+a 500 problem (logged with the request id), never an HTML or plain-text page.
 """
 
 from __future__ import annotations
@@ -14,13 +16,15 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
 
 from service.errors import ServiceError
-from service.rest.request_id import current_request_id
+from service.rest.request_id import current_request_id, log_safe
 
 log = logging.getLogger(__name__)
 
 PROBLEM_MEDIA_TYPE = "application/problem+json"
+MAX_LISTED_ERRORS = 20
 _TYPE_PREFIX = "urn:placerec:problem:"
 _HTTP_TITLES = {
     400: "Bad request",
@@ -48,9 +52,10 @@ def problem_response(
     field: str | None = None,
     instance: str | None = None,
     errors: list[dict[str, Any]] | None = None,
+    errors_omitted: int = 0,
     headers: dict[str, str] | None = None,
 ) -> JSONResponse:
-    """A problem+json response."""
+    """A problem+json response (`errors_omitted`: how many errors were left out of `errors`)."""
     body: dict[str, Any] = {
         "type": _TYPE_PREFIX + slug if slug else "about:blank",
         "title": title or _HTTP_TITLES.get(status, "Error"),
@@ -66,6 +71,8 @@ def problem_response(
         body["request_id"] = request_id
     if errors is not None:
         body["errors"] = errors
+    if errors_omitted:
+        body["errors_omitted"] = errors_omitted
     return JSONResponse(body, status_code=status, media_type=PROBLEM_MEDIA_TYPE, headers=headers)
 
 
@@ -95,6 +102,22 @@ def _field_of(loc: tuple[Any, ...] | list[Any]) -> str:
     return out or "body"
 
 
+_METHODS = ("DELETE", "GET", "HEAD", "PATCH", "POST", "PUT")
+
+
+def allowed_methods(request: Request) -> str:
+    """The methods some route of the app fully matches for the request's path (for `Allow`).
+
+    Asked method by method, as included routers match as a whole and expose no method list."""
+    routes = request.app.router.routes
+    allowed = [
+        method
+        for method in _METHODS
+        if any(route.matches({**request.scope, "method": method})[0] == Match.FULL for route in routes)
+    ]
+    return ", ".join(allowed)
+
+
 def install_problem_handlers(app: FastAPI) -> None:
     """Register the handlers that turn every error into problem+json."""
 
@@ -104,12 +127,15 @@ def install_problem_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
+        found = exc.errors()
         errors = [
             {"field": _field_of(e.get("loc", ())), "message": e.get("msg", ""), "type": e.get("type", "")}
-            for e in exc.errors()
+            for e in found[:MAX_LISTED_ERRORS]
         ]
         first = errors[0] if errors else {"field": "body", "message": "invalid request"}
         detail = "; ".join(f"{e['field']}: {e['message']}" for e in errors[:5])
+        if len(found) > 5:
+            detail += f"; and {len(found) - 5} more"
         return problem_response(
             422,
             detail or "invalid request",
@@ -117,6 +143,7 @@ def install_problem_handlers(app: FastAPI) -> None:
             field=first["field"],
             instance=request.url.path,
             errors=errors,
+            errors_omitted=len(found) - len(errors),
         )
 
     @app.exception_handler(StarletteHTTPException)
@@ -124,18 +151,23 @@ def install_problem_handlers(app: FastAPI) -> None:
         detail = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
         field = getattr(exc, "field", None)
         slug = getattr(exc, "slug", None)
+        headers = dict(getattr(exc, "headers", None) or {})
+        if exc.status_code == 405:
+            # Starlette names the methods of the one route it tried; a path served by several routes
+            # (GET and HEAD of /healthz, GET and DELETE of a map) allows the union of theirs.
+            headers["Allow"] = allowed_methods(request)
         return problem_response(
             exc.status_code,
             detail,
             slug=slug,
             field=field,
             instance=request.url.path,
-            headers=getattr(exc, "headers", None),
+            headers=headers or None,
         )
 
     @app.exception_handler(Exception)
     async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
-        log.exception("unexpected error on %s %s", request.method, request.url.path)
+        log.exception("unexpected error on %s %s", request.method, log_safe(request.url.path))
         return problem_response(
             500,
             "internal error; the request id is in the server log",

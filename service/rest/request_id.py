@@ -5,6 +5,7 @@ and attached to every log record emitted while the request is handled.
 from __future__ import annotations
 
 import contextvars
+import json
 import logging
 import re
 import uuid
@@ -35,6 +36,12 @@ def bind_request_id(request_id: str) -> contextvars.Token:
 def reset_request_id(token: contextvars.Token) -> None:
     """Undo `bind_request_id`."""
     _REQUEST_ID.reset(token)
+
+
+def log_safe(text: str) -> str:
+    """`text` with control characters (and backslashes, quotes) escaped, for one-line log records: a
+    client's percent-encoded ``%0a`` in a path must not start a forged line in the server log."""
+    return json.dumps(text)[1:-1]
 
 
 class RequestIdLogFilter(logging.Filter):

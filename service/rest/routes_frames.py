@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Request
 
 from service.errors import InvalidInput, TooLarge
-from service.rest.context import Ctx, authorize
+from service.rest.context import Ctx
 from service.rest.convert import frame_input, frame_out, ingest_out
 from service.rest.models import DeletedOut, FrameOut, IngestOut, IngestRequest
 from service.rest.models import FrameOutcome as FrameOutcomeOut
@@ -23,7 +23,6 @@ async def ingest_frames(map_id: str, body: IngestRequest, request: Request, ctx:
     even when others are rejected. When no frame could be stored, the answer is a 422 problem whose
     `errors` list every frame's reason. A frame id already in the map is replaced.
     """
-    authorize(request, map_id, "write")
     recognizer = ctx.require_recognizer()
     limit = ctx.settings.max_frames_per_request
     if len(body.frames) > limit:
@@ -61,12 +60,10 @@ async def ingest_frames(map_id: str, body: IngestRequest, request: Request, ctx:
 @router.get("/{frame_id:path}", response_model=FrameOut, name="get_frame", responses=ERRORS)
 async def get_frame(map_id: str, frame_id: str, request: Request, ctx: Ctx) -> FrameOut:
     """A stored frame's pose, intrinsics, timestamp and model fingerprint."""
-    authorize(request, map_id, "read")
     return frame_out(await ctx.call(ctx.require_recognizer().get_frame, map_id, frame_id))
 
 
 @router.delete("/{frame_id:path}", response_model=DeletedOut, name="delete_frame", responses=ERRORS)
 async def delete_frame(map_id: str, frame_id: str, request: Request, ctx: Ctx) -> DeletedOut:
     """Delete one frame; returns the new map version."""
-    authorize(request, map_id, "write")
     return DeletedOut(map_version=await ctx.call(ctx.require_recognizer().delete_frame, map_id, frame_id))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Request
 
-from service.rest.context import Ctx, authorize
+from service.rest.context import Ctx
 from service.rest.convert import frame_input, localize_out
 from service.rest.models import LocalizeOut, LocalizeRequest
 from service.rest.responses import ERRORS
@@ -19,7 +19,6 @@ async def localize(map_id: str, body: LocalizeRequest, request: Request, ctx: Ct
     `status` is LOCALIZED when the best match passes the service's decision threshold (see
     `Settings.localize_threshold`), NOT_LOCALIZED otherwise (an answer, not an error).
     """
-    authorize(request, map_id, "read")
     recognizer = ctx.require_recognizer()
 
     def run() -> LocalizeOut:

@@ -33,13 +33,11 @@ async def list_maps(request: Request, ctx: Ctx) -> MapList:
 @router.get("/{map_id}", response_model=MapOut, name="describe_map", responses=ERRORS)
 async def describe_map(map_id: str, request: Request, ctx: Ctx) -> MapOut:
     """Frame count, version and model fingerprint of a map."""
-    authorize(request, map_id, "read")
     return map_out(await ctx.call(ctx.require_recognizer().describe_map, map_id))
 
 
 @router.delete("/{map_id}", status_code=204, name="delete_map", responses=ERRORS)
 async def delete_map(map_id: str, request: Request, ctx: Ctx) -> Response:
     """Delete a map and all its versions."""
-    authorize(request, map_id, "write")
     await ctx.call(ctx.require_recognizer().delete_map, map_id)
     return Response(status_code=204)

@@ -18,7 +18,7 @@ from fastapi import APIRouter, Query, Request
 
 from service.errors import InvalidInput
 from service.frames import FrameInput
-from service.rest.context import Ctx, authorize
+from service.rest.context import Ctx
 from service.rest.convert import ingest_out, localize_out
 from service.rest.models import IngestOut, LocalizeOut
 from service.rest.problems import problem_response
@@ -89,7 +89,6 @@ async def ingest_points(
     timestamp: Annotated[float | None, Query(allow_inf_nan=False)] = None,
 ):
     """Add (or replace) one frame sent as a binary point cloud (see the module docstring)."""
-    authorize(request, map_id, "write")
     recognizer = ctx.require_recognizer()
     xyz, rgb = await _cloud(request, colour)
     frame = FrameInput(
@@ -139,7 +138,6 @@ async def localize_points(
     return_pose: bool = True,
 ) -> LocalizeOut:
     """Localize a query sent as a binary point cloud (see the module docstring)."""
-    authorize(request, map_id, "read")
     recognizer = ctx.require_recognizer()
     xyz, rgb = await _cloud(request, colour)
     frame = FrameInput(
