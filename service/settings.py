@@ -62,14 +62,15 @@ class Settings(BaseSettings):
     max_body_bytes: int = Field(
         64 * 1024 * 1024, ge=1024, description="Largest request body (REST) / message (gRPC), bytes."
     )
-    max_frames_per_request: int = Field(64, ge=1, description="Most frames in one ingest request.")
+    # The upper bounds are the REST schema's hard caps (service/rest/models.py).
+    max_frames_per_request: int = Field(64, ge=1, le=1024, description="Most frames in one ingest request.")
     max_image_pixels: int = Field(
         4096 * 4096, ge=1, description="Largest decoded colour or depth image (width x height)."
     )
     max_points: int = Field(2_000_000, ge=1, description="Most points in one point-cloud frame.")
     top_n: int = Field(20, ge=1, le=1000, description="Default retrieval candidates reranked per query.")
     top_k: int = Field(5, ge=1, le=1000, description="Default matches returned per query.")
-    max_top_n: int = Field(200, ge=1, description="Largest top_n a client may ask for.")
+    max_top_n: int = Field(200, ge=1, le=10_000, description="Largest top_n a client may ask for.")
     # The ranking score of the best match (the shipped model: 0.5 * global cosine + 0.5 * CSCC score, as
     # its reranker sidecar says; model.ranking). It decides only requests without a pose
     # (return_pose=false). Calibrated like the pose criteria below (precision >= 0.95, the "score only"
