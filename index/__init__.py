@@ -20,6 +20,8 @@ Public API (names stable; see each docstring):
           at_version(v) -> MapView, versions() -> [VersionInfo], refresh() (see other processes' commits)
           writes (one writer per map, across processes): add_frames (idempotent by frame id: a re-sent
           id replaces the frame), delete_frames, rollback(v), compact(); export(path) -> one file
+          history: compact_history(policy) -> HistoryReport (also run by the writer on a schedule,
+          `OpenOptions.history`: a HistoryPolicy) keeps the history, its files and checksums bounded
           checks: verify() -> VerifyReport (deep); open_report: OpenReport (what the open verified, index
           source); wait_verified() (verify mode "background")
   MapView the same reads, pinned to one acknowledged version (search + fetch see the same frames);
@@ -40,7 +42,7 @@ Scores are inner products of L2-normalised descriptors (cosine similarity), high
 See `index.store` for the on-disk layout and `index.map` for the write protocol.
 """
 
-from index.config import IndexConfig, MapConfig, OpenOptions
+from index.config import HistoryPolicy, IndexConfig, MapConfig, OpenOptions
 from index.errors import (
     CorruptExportError,
     CorruptMapError,
@@ -54,8 +56,10 @@ from index.errors import (
     MapNotFound,
     ModelMismatch,
     StoreError,
+    VersionGone,
     VersionNotFound,
 )
+from index.history import HistoryReport
 from index.map import Map, VerifyReport, VersionInfo
 from index.names import MAP_NAME_PATTERN
 from index.records import FrameRecord, Intrinsics, Keypoints
@@ -70,6 +74,8 @@ __all__ = [
     "FrameNotFound",
     "FrameRecord",
     "Geometry",
+    "HistoryPolicy",
+    "HistoryReport",
     "IndexConfig",
     "Intrinsics",
     "InvalidMapName",
@@ -92,6 +98,7 @@ __all__ = [
     "SearchHit",
     "StoreError",
     "VerifyReport",
+    "VersionGone",
     "VersionInfo",
     "VersionNotFound",
 ]

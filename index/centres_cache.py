@@ -128,6 +128,14 @@ class CentresSlab:
                 os.unlink(tmp)
             log.warning("could not rebuild the centres slab %s: %s", self.path, exc)
 
+    def stored_rows(self) -> int:
+        """Rows the file holds space for (it is sparse: its allocated bytes, not its length)."""
+        try:
+            st = os.stat(self.path)
+        except OSError:
+            return 0
+        return min(st.st_size, st.st_blocks * 512) // self.row_bytes
+
     def reopen_if_replaced(self) -> None:
         """Follow a `rebuild` by another process (it renamed a new file over ours)."""
         with self._lock:

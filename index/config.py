@@ -122,6 +122,42 @@ class MapConfig:
         return cls(index=index, **{k: v for k, v in data.items() if k in names})
 
 
+@dataclass(frozen=True)
+class HistoryPolicy:
+    """How much history a map keeps, and when the writer compacts it (see `Map.compact_history`).
+
+    Every commit adds a version (and a Lance manifest, a transaction file, usually a small fragment);
+    left alone, commit time and disk grow with the number of commits. Compaction merges small
+    fragments, drops the versions this policy does not keep from our manifest (with the checksums of
+    the files only they used) and then has Lance delete their files.
+    """
+
+    # The newest acknowledged versions always kept (for `at_version` and `rollback`); tagged versions
+    # and versions of views this process still holds are kept too.
+    keep_versions: int = 16
+    # The writer compacts after a commit once this many versions could be dropped (0: on demand only).
+    compact_every: int = 64
+    # Files of a dropped version stay on disk this long (seconds, by its Lance commit time), so that a
+    # reader in another process that still holds it (until its next refresh) keeps getting answers;
+    # past it such a read raises `VersionGone`, never anything wrong.
+    grace_s: float = 60.0
+    # Fragments are merged into ones of up to this many rows; one already as large as the newer
+    # fragments after it together is left alone, so a row is rewritten O(log n) times, not at every
+    # compaction.
+    fragment_rows: int = 4096
+    # The centres slab is rewritten once it holds more dead rows (deleted or replaced frames) than
+    # live ones and at least this many.
+    slab_min_dead_rows: int = 1024
+
+    def __post_init__(self) -> None:
+        if self.keep_versions < 1:
+            raise ValueError("keep_versions must be >= 1 (the head is always kept)")
+        if self.compact_every < 0 or self.grace_s < 0 or self.slab_min_dead_rows < 0:
+            raise ValueError("compact_every, grace_s and slab_min_dead_rows must be >= 0")
+        if self.fragment_rows < 1:
+            raise ValueError("fragment_rows must be >= 1")
+
+
 def _default_build_threads() -> int:
     return max(1, os.cpu_count() or 1)
 
@@ -165,6 +201,8 @@ class OpenOptions:
     centres_slab: bool = True
     # Seconds to wait for the map's writer lock before raising `MapBusy`.
     lock_timeout_s: float = 30.0
+    # What history compaction keeps, and how often the writer runs it.
+    history: HistoryPolicy = field(default_factory=HistoryPolicy)
 
     def __post_init__(self) -> None:
         if self.verify not in ("full", "lazy", "background"):

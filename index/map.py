@@ -9,7 +9,9 @@ Write protocol (one writer per map: an in-process mutex plus an fcntl lock on `w
   5. build the next view (index updated copy-on-write) and read the written rows back against the
      digests we computed (`verify_writes`);
   6. write our manifest atomically naming the new version: *this* is the acknowledgement;
-  7. swap the view, maybe rewrite the index cache, return the version.
+  7. swap the view, maybe rewrite the index cache, return the version;
+  8. once enough versions are droppable (`HistoryPolicy.compact_every`), compact the history under the
+     same locks (`index.history`: merge small fragments, drop old versions, delete their files).
 A crash before 6 leaves the map at its previous version (the Lance version is rolled back by 2 of the
 next writer); after 6 the batch is durable and complete. Readers never take a lock: they read our
 manifest (replaced atomically) and Lance files (immutable).
@@ -22,7 +24,8 @@ import logging
 import os
 import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
+import weakref
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,9 +35,26 @@ import pyarrow as pa
 
 from index.centres_cache import SLAB_NAME, CentresSlab
 from index.checksums import FileSum, hash_file
-from index.config import MapConfig, OpenOptions
+from index.config import HistoryPolicy, MapConfig, OpenOptions
 from index.durability import fsync_dir, parallel_io, remove_stale_tmp
-from index.errors import CorruptMapError, FrameNotFound, MapClosed, MapNotFound, VersionNotFound
+from index.errors import (
+    CorruptMapError,
+    FrameNotFound,
+    MapClosed,
+    MapNotFound,
+    StoreError,
+    VersionNotFound,
+)
+from index.history import (
+    DELETED_SHARE,
+    HistoryReport,
+    droppable,
+    kept_versions,
+    merge_plan,
+    pruned,
+    remove_unkept,
+    tracked_paths,
+)
 from index.index_cache import prune_caches, write_cache
 from index.lance_errors import lance_errors
 from index.locks import LockGone, exclusive_lock
@@ -67,6 +87,10 @@ log = logging.getLogger(__name__)
 
 WRITER_LOCK = "writer.lock"
 CACHE_DIR = "index"
+
+
+class _NothingMerged(Exception):
+    """Lance's compaction found nothing to rewrite (it committed no version)."""
 
 
 @dataclass(frozen=True)
@@ -126,6 +150,8 @@ class Map:
         self._cache_mutex = threading.Lock()
         self._closed = False
         self._manifest_stamp: tuple[int, int, int] | None = None
+        # Views handed out (snapshot, at_version): history compaction keeps their versions while held.
+        self._pins: weakref.WeakSet[MapView] = weakref.WeakSet()
         try:
             view, report = build_view(self._ctx, manifest, manifest.head_entry)
         except BaseException:
@@ -165,8 +191,11 @@ class Map:
         return self._live().index.kind
 
     def snapshot(self) -> MapView:
-        """The current view: use it for several reads that must see one version."""
-        return self._live()
+        """The current view: use it for several reads that must see one version (history compaction
+        keeps its version while the view is referenced)."""
+        view = self._live()
+        self._pins.add(view)
+        return view
 
     # reads ---------------------------------------------------------------------------------------
     def search(self, descriptor: np.ndarray, top_n: int = 20) -> list[SearchHit]:
@@ -218,6 +247,7 @@ class Map:
         """A read-only view of an acknowledged version (its files verified per the verify mode)."""
         view = self._live()
         if version == view.version:
+            self._pins.add(view)
             return view
         manifest = self._manifest
         if manifest.entry(version) is None:
@@ -228,6 +258,7 @@ class Map:
         older = build_view(self._ctx, manifest, entry, base=view)[0]
         if self._ctx.verifier is not None:
             self._ctx.verifier.submit(manifest, entry)
+        self._pins.add(older)
         return older
 
     def refresh(self) -> int:
@@ -359,11 +390,23 @@ class Map:
                 return target
 
             version = self._commit(
-                manifest, "compact", tag, write, next_key=manifest.next_key, check_all_rows=True
+                manifest, "compact", tag, write, next_key=manifest.next_key, check=_check_all_rows
             )
             if self._ctx.slab is not None:  # drop the slab rows of deleted and replaced frames
                 self._ctx.slab.rebuild(_centre_rows(self._view))
             return version
+
+    def compact_history(self, policy: HistoryPolicy | None = None) -> HistoryReport:
+        """Bound the map's history (see `index.history`): merge the fragments of recent small commits,
+        drop the versions `policy` (default: the open options') does not keep, with their checksums,
+        and delete their files once past the grace period. Frames and the head's content are unchanged.
+
+        The writer runs this on its own every `policy.compact_every` droppable versions. A reader
+        holding a dropped version keeps its answers: in this process its view keeps the version; in
+        another, its files outlive the grace period, after which its reads raise `VersionGone`.
+        """
+        with self._writing(compact=False) as manifest:
+            return self._compact_history(manifest, policy or self._options.history)
 
     def export(self, path: Path | str) -> Path:
         """Write the current version to one portable, checksummed file (see `index.export`)."""
@@ -483,8 +526,10 @@ class Map:
         self._manifest = manifest
 
     @contextlib.contextmanager
-    def _writing(self) -> Iterator[Manifest]:
-        """Hold the map's writer locks; yields the freshest manifest with its head as the current view."""
+    def _writing(self, compact: bool = True) -> Iterator[Manifest]:
+        """Hold the map's writer locks; yields the freshest manifest with its head as the current view.
+
+        With `compact`, the history is compacted after the body when the policy says it is due."""
         self._check_open()
         if self._ctx.verifier is not None:  # never build on a map that failed verification
             self._ctx.verifier.check()
@@ -502,8 +547,89 @@ class Map:
                     self._roll_back_unacknowledged(manifest)
                     remove_stale_tmp(self._dir, MANIFEST_NAME)
                     yield manifest
+                    if compact:
+                        self._maybe_compact_history()
             except LockGone as exc:
                 raise MapNotFound(self.name, "deleted while open") from exc
+
+    def _maybe_compact_history(self) -> None:
+        """The scheduled compaction (caller holds the locks). The batch before it is already durable,
+        so a failure here is logged, not raised: the next commit tries again."""
+        policy = self._options.history
+        if policy.compact_every <= 0 or droppable(self._manifest, policy) < policy.compact_every:
+            return
+        try:
+            self._compact_history(self._manifest, policy)
+        except (StoreError, OSError) as exc:
+            log.error("map %r: history compaction failed: %s", self.name, exc)
+
+    def _compact_history(self, manifest: Manifest, policy: HistoryPolicy) -> HistoryReport:
+        start = time.perf_counter()
+        before = self._view
+        fragments = before.dataset.get_fragments()
+        plan = merge_plan(fragments, policy)
+        merged = 0
+        if plan is not None:
+            excluded, merged = plan
+            old_ids = {f.fragment_id for f in fragments}
+
+            def write() -> lance.LanceDataset:
+                target = lance.dataset(str(self._records_dir))
+                metrics = target.optimize.compact_files(
+                    target_rows_per_fragment=policy.fragment_rows,
+                    materialize_deletions=True,
+                    materialize_deletions_threshold=DELETED_SHARE,
+                    excluded_fragment_ids=excluded,
+                )
+                if metrics.fragments_removed == 0:
+                    raise _NothingMerged
+                return target
+
+            def check(view: MapView) -> None:
+                if not np.array_equal(np.sort(view.rows.keys), np.sort(before.rows.keys)):
+                    raise CorruptMapError(self.name, "compaction changed the set of frames", RECORDS_DIR)
+                _check_all_rows(
+                    view, [f for f in view.dataset.get_fragments() if f.fragment_id not in old_ids]
+                )
+
+            try:
+                self._commit(manifest, "compact", None, write, next_key=manifest.next_key, check=check)
+            except _NothingMerged:
+                merged = 0
+            manifest = self._manifest
+            self._maybe_rebuild_slab(policy)
+        pinned = {v.version for v in list(self._pins)}
+        keep = kept_versions(manifest, policy, pinned)
+        dropped = len(manifest.versions) - len(keep)
+        with lance_errors(self.name, "open the head"):
+            dataset = lance.dataset(str(self._records_dir))
+        if dropped:
+            live = tracked_paths(dataset, keep, self.name)
+            manifest = pruned(manifest, keep, live, self.name)
+            save_manifest(self._dir, manifest)  # from here on the dropped versions are gone
+            self._manifest = manifest
+        # A view of this process may hold a version another process's compaction already dropped.
+        removed, freed = remove_unkept(dataset, self._records_dir, keep | pinned, policy.grace_s, self.name)
+        return HistoryReport(
+            version=manifest.head,
+            fragments_merged=merged,
+            versions_dropped=dropped,
+            versions_kept=len(manifest.versions),
+            lance_versions_removed=removed,
+            bytes_removed=freed,
+            seconds=time.perf_counter() - start,
+        )
+
+    def _maybe_rebuild_slab(self, policy: HistoryPolicy) -> None:
+        """Rewrite the centres slab without its dead rows (frames deleted or replaced) once they
+        outnumber the live ones: each rewrite then costs no more than the rows it frees."""
+        slab = self._ctx.slab
+        if slab is None:
+            return
+        live = self._view.frame_count
+        dead = slab.stored_rows() - live
+        if dead > max(live, policy.slab_min_dead_rows):
+            slab.rebuild(_centre_rows(self._view))
 
     def _roll_back_unacknowledged(self, manifest: Manifest) -> None:
         with lance_errors(self.name, "list versions"):
@@ -535,7 +661,7 @@ class Map:
         written: pa.Table | None = None,
         known: Callable[[np.ndarray], np.ndarray | None] | None = None,
         source_version: int | None = None,
-        check_all_rows: bool = False,
+        check: Callable[[MapView], object] | None = None,
         rows: RowMap | None = None,
     ) -> int:
         records_dir = self._records_dir
@@ -572,8 +698,8 @@ class Map:
         )
         if written is not None and self._options.verify_writes:
             self._verify_written(view, written)
-        if check_all_rows:
-            _check_all_rows(view)
+        if check is not None:
+            check(view)
         save_manifest(self._dir, candidate)  # the acknowledgement
         self._manifest = candidate
         self._view = view
@@ -640,14 +766,18 @@ def _centre_rows(view: MapView) -> Iterator[tuple[np.ndarray, np.ndarray, np.nda
             )
 
 
-def _check_all_rows(view: MapView) -> int:
-    """Scan every row of `view` and check all its digests (four, five with keypoints); returns the row
-    count."""
+def _check_all_rows(view: MapView, fragments: Iterable[lance.LanceFragment] | None = None) -> int:
+    """Scan every row of `view` (or of its `fragments` only) and check all its digests (four, five with
+    keypoints); returns the row count."""
     rows = 0
     keys = []
     groups = digest_groups(view.config)
+    if fragments is None:
+        batches: Iterable[pa.RecordBatch] = view.dataset.to_batches(batch_size=256)
+    else:
+        batches = (b for f in fragments for b in f.to_batches(batch_size=256))
     with lance_errors(view.name, "scan the records"):
-        for batch in view.dataset.to_batches(batch_size=256):
+        for batch in batches:
             table = pa.Table.from_batches([batch])
             for group in groups:
                 bad = bad_rows(table, group, view.config)
@@ -657,6 +787,8 @@ def _check_all_rows(view: MapView) -> int:
                     )
             keys.append(table.column("key").to_numpy())
             rows += table.num_rows
+    if fragments is not None:
+        return rows
     if rows != view.frame_count or not np.array_equal(np.concatenate(keys) if keys else [], view.rows.keys):
         raise CorruptMapError(view.name, f"scan returned {rows} rows, the version has {view.frame_count}")
     return rows
