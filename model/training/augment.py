@@ -1,4 +1,4 @@
-"""Light training augmentation of a frame's network points (documented in model/weights/MODEL_CARD.md).
+"""Light training augmentation of a frame's network points (documented in docs/model_card.md).
 
 * A small rotation about the camera (yaw about +y up to ``max_yaw_deg``, roll about the optical axis up
   to ``max_roll_deg``): a hand-held camera sees the same place at another tilt. Rotations preserve

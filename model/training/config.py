@@ -57,7 +57,7 @@ class TrainConfig:
     freeze_batchnorm: keep every BatchNorm layer in eval mode while training, so it is a fixed affine map
     (running statistics never updated; its scale and shift still learn). For short runs with small
     batches: batch statistics over 2 samples couple the frames of a batch, and an untrained encoder's
-    eval-mode descriptors retrieve better than its train-mode ones (see model/weights/MODEL_CARD.md).
+    eval-mode descriptors retrieve better than its train-mode ones (see docs/model_card.md).
     """
 
     recipe: Recipe = "joint"

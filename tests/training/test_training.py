@@ -86,7 +86,7 @@ def test_training_lowers_the_loss_and_lifts_recall_above_chance(table: FrameTabl
     assert after["global_r1"] > 2 * chance, (before, after, chance)
     # Not asserted: R@1 above the untrained model's. Untrained point convolutions already describe geometry
     # (the untrained test variant scores 0.12 here, ~2x chance) and on 25 queries the trained one ties it
-    # in some runs; that gap is the open problem reported in model/weights/MODEL_CARD.md.
+    # in some runs; that gap is the open problem reported in docs/model_card.md.
     assert (tmp_path / "run" / "loss.png").stat().st_size > 0
     assert any(e["event"] == "step" for e in RunLog(tmp_path / "run" / "log.jsonl").read())
     assert read_checkpoint(result.best).config == VARIANT
