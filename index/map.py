@@ -420,10 +420,21 @@ class Map:
         """Deep check: hash every recorded file of every version (transaction files included), check that
         every version references recorded files only, and check every row digest of the head.
 
-        Raises `CorruptMapError` on the first problem.
+        Raises `CorruptMapError` on the first problem. Checks the history as the manifest on disk now
+        records it (another writer may have compacted it since this map last read it), again if a
+        compaction dropped files while the check ran.
         """
         view = self._live()
-        stats = verify_all(self.name, self._dir, self._manifest, self._options.hash_threads)
+        manifest = self._load_manifest()
+        for attempt in range(3):
+            try:
+                stats = verify_all(self.name, self._dir, manifest, self._options.hash_threads)
+                break
+            except CorruptMapError:
+                latest = self._load_manifest()
+                if attempt == 2 or latest.files.keys() == manifest.files.keys():
+                    raise
+                manifest = latest
         start = time.perf_counter()
         rows = _check_all_rows(view)
         return VerifyReport(stats.files, stats.bytes, rows, stats.seconds + time.perf_counter() - start)

@@ -21,7 +21,7 @@ from index.checksums import FileSum, verify_files
 from index.config import VerifyMode
 from index.errors import CorruptMapError
 from index.lance_errors import lance_errors
-from index.manifest import Manifest, VersionEntry
+from index.manifest import MANIFEST_NAME, Manifest, VersionEntry
 
 log = logging.getLogger(__name__)
 
@@ -211,17 +211,27 @@ class BackgroundVerifier:
             try:
                 if self.error is None:
                     self._verify(manifest, entry)
-            except CorruptMapError as exc:
+            except Exception as exc:  # the dataset vanished or Lance failed: refuse, never guess...
+                if self._dropped(manifest, entry):  # ...unless compaction removed that version meanwhile
+                    continue
+                if not isinstance(exc, CorruptMapError):
+                    log.error("map %r: background verification failed: %r", self._name, exc)
+                    exc = CorruptMapError(self._name, f"background verification failed: {exc!r}")
                 log.error("map %r refuses to serve: %s", self._name, exc)
                 self.error = exc
-            except Exception as exc:  # the dataset vanished or Lance failed: refuse, never guess
-                log.error("map %r: background verification failed: %r", self._name, exc)
-                self.error = CorruptMapError(self._name, f"background verification failed: {exc!r}")
             finally:
                 with self._lock:
                     self._pending -= 1
                     if self._pending == 0:
                         self._idle.set()
+
+    def _dropped(self, manifest: Manifest, entry: VersionEntry) -> bool:
+        """Whether history compaction dropped `entry` from this map since `manifest` was read."""
+        try:
+            now = Manifest.from_bytes(self._name, (self._records_dir.parent / MANIFEST_NAME).read_bytes())
+        except (OSError, CorruptMapError):
+            return False
+        return now.uuid == manifest.uuid and now.entry(entry.version) is None and now.head > entry.version
 
     def _verify(self, manifest: Manifest, entry: VersionEntry) -> None:
         with lance_errors(self._name, f"open version {entry.version}"):

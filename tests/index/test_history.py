@@ -201,3 +201,14 @@ def test_a_crash_between_the_manifest_and_the_file_removal(
     assert len(list_files(records)) < left
     check_view(fresh.snapshot(), state)
     fresh.verify()
+
+
+def test_verify_of_a_map_whose_history_another_writer_compacted(tmp_path: Path) -> None:
+    store = _store(tmp_path / "store", HistoryPolicy(keep_versions=3, compact_every=0, grace_s=0.0))
+    writer, state = _filled(store)
+    for i in range(8):
+        _replace(writer, state, i)
+    reader = store.open_map("h")  # knows every version
+    writer.compact_history()
+    report = reader.verify()  # checks the history as it now is, not the one it read at open
+    assert report.rows == len(state)
