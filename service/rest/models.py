@@ -18,11 +18,13 @@ from service.decode import MAX_PIXELS, MIN_FOCAL
 MAX_FRAMES_CAP = 1024
 MAX_TOP_CAP = 10_000
 MAP_ID_PATTERN = MAP_NAME_PATTERN.pattern
-# What the store accepts as a frame id: 1-256 characters, no control characters.
-FRAME_ID_PATTERN = rf"^[^\x00-\x1f\x7f]{{1,{MAX_FRAME_ID_LENGTH}}}$"
+# What the store accepts as a frame id (1-256 characters, no control characters), not ending in
+# `/points`: /v1/maps/{map_id}/frames/{frame_id}/points is the points form of the frame `frame_id`.
+FRAME_ID_PATTERN = rf"^(?!.*/points$)[^\x00-\x1f\x7f]{{1,{MAX_FRAME_ID_LENGTH}}}$"
 
 # Non-finite floats (JSON NaN / Infinity, which Python's parser accepts) are refused at the schema.
-_STRICT = ConfigDict(extra="forbid", allow_inf_nan=False)
+# Python's re for patterns: the frame-id pattern needs a lookahead.
+_STRICT = ConfigDict(extra="forbid", allow_inf_nan=False, regex_engine="python-re")
 
 Pose16 = list[float]
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from fastapi import APIRouter, Request
+from starlette.convertors import PathConvertor, register_url_convertor
 
 from service.errors import InvalidInput, TooLarge
 from service.rest.context import Ctx
@@ -13,6 +14,16 @@ from service.rest.problems import problem_response
 from service.rest.responses import ERRORS
 
 router = APIRouter(prefix="/v1/maps/{map_id}/frames", tags=["frames"])
+
+
+class FrameIdConvertor(PathConvertor):
+    """A frame id in a path: may hold `/` (7-Scenes ids are `seq-01/frame-000000`) but not end in
+    `/points`, so `.../frames/{frame_id}/points` names only the points form (routes_points.py)."""
+
+    regex = r"(?!.*/points$).+"
+
+
+register_url_convertor("frame_id", FrameIdConvertor())
 
 
 @router.post("", response_model=IngestOut, name="ingest_frames", responses=ERRORS)
@@ -57,13 +68,13 @@ async def ingest_frames(map_id: str, body: IngestRequest, request: Request, ctx:
     return out
 
 
-@router.get("/{frame_id:path}", response_model=FrameOut, name="get_frame", responses=ERRORS)
+@router.get("/{frame_id:frame_id}", response_model=FrameOut, name="get_frame", responses=ERRORS)
 async def get_frame(map_id: str, frame_id: str, request: Request, ctx: Ctx) -> FrameOut:
     """A stored frame's pose, intrinsics, timestamp and model fingerprint."""
     return frame_out(await ctx.call(ctx.require_recognizer().get_frame, map_id, frame_id))
 
 
-@router.delete("/{frame_id:path}", response_model=DeletedOut, name="delete_frame", responses=ERRORS)
+@router.delete("/{frame_id:frame_id}", response_model=DeletedOut, name="delete_frame", responses=ERRORS)
 async def delete_frame(map_id: str, frame_id: str, request: Request, ctx: Ctx) -> DeletedOut:
     """Delete one frame; returns the new map version."""
     return DeletedOut(map_version=await ctx.call(ctx.require_recognizer().delete_frame, map_id, frame_id))

@@ -16,6 +16,7 @@ from typing import Annotated, Literal
 
 from fastapi import APIRouter, Query, Request
 
+from service.decode import MAX_PIXELS, MIN_FOCAL
 from service.errors import InvalidInput
 from service.frames import FrameInput
 from service.rest.context import Ctx
@@ -34,10 +35,12 @@ _BINARY_BODY = {
         "content": {"application/octet-stream": {"schema": {"type": "string", "format": "binary"}}},
     }
 }
-Fx = Annotated[float, Query(gt=0, allow_inf_nan=False, description="Focal length x, pixels.")]
-Fy = Annotated[float, Query(gt=0, allow_inf_nan=False, description="Focal length y, pixels.")]
-Cx = Annotated[float, Query(allow_inf_nan=False, description="Principal point x, pixels.")]
-Cy = Annotated[float, Query(allow_inf_nan=False, description="Principal point y, pixels.")]
+_FOCAL = {"ge": MIN_FOCAL, "le": MAX_PIXELS, "allow_inf_nan": False}
+_CENTRE = {"ge": -MAX_PIXELS, "le": MAX_PIXELS, "allow_inf_nan": False}
+Fx = Annotated[float, Query(**_FOCAL, description="Focal length x, pixels.")]
+Fy = Annotated[float, Query(**_FOCAL, description="Focal length y, pixels.")]
+Cx = Annotated[float, Query(**_CENTRE, description="Principal point x, pixels.")]
+Cy = Annotated[float, Query(**_CENTRE, description="Principal point y, pixels.")]
 Size = Annotated[int | None, Query(gt=0, lt=2**31, description="Sensor image size (default 2 c + 1).")]
 ColourQ = Annotated[Colour, Query(description="Colour block after xyz: uint8, float32 or none.")]
 
