@@ -1,6 +1,9 @@
 # placerec service image: CPU only, serving extras only (no torch), non-root, store on a volume.
 #   docker build -f docker/Dockerfile -t placerec .        (from the repository root)
-#   docker run -p 8000:8000 -p 50051:50051 -v placerec-store:/data placerec
+#   docker run -p 8000:8000 -p 50051:50051 -v placerec-store:/data \
+#     -v "$PWD/keys:/run/secrets/placerec_keys:ro" -e PLACEREC_API_KEY_FILE=/run/secrets/placerec_keys placerec
+# The image binds 0.0.0.0 and so fails closed: it refuses to start without API keys (a key file with
+# `KEY SCOPE...` lines, README "Service"), unless told `-e PLACEREC_AUTH=off` for a trusted network.
 # The shipped model (model/weights/cpu) is copied to /opt/placerec/model; mount another model folder
 # there (or set PLACEREC_MODEL_DIR) to serve a different one.
 
@@ -30,6 +33,7 @@ ENV PLACEREC_STORE=/data \
     PLACEREC_HOST=0.0.0.0 \
     PLACEREC_HTTP_PORT=8000 \
     PLACEREC_GRPC_PORT=50051 \
+    PLACEREC_AUTH=required \
     OMP_NUM_THREADS=1 \
     PYTHONUNBUFFERED=1
 USER placerec

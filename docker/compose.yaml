@@ -1,6 +1,8 @@
 # docker compose -f docker/compose.yaml up --build
 # REST on http://localhost:8000 (docs at /docs), gRPC on localhost:50051; maps persist in the
-# "placerec-store" volume. To require API keys, mount a key file and point PLACEREC_API_KEY_FILE at it.
+# "placerec-store" volume. The image requires API keys: put `KEY SCOPE...` lines into docker/placerec_keys
+# (e.g. `$(openssl rand -hex 16) admin`), or replace the key file by PLACEREC_AUTH: "off" on a trusted
+# network.
 services:
   placerec:
     build:
@@ -15,9 +17,15 @@ services:
     environment:
       PLACEREC_STORE: /data
       PLACEREC_WORKER_THREADS: "4"
-      # PLACEREC_API_KEY_FILE: /run/secrets/placerec_keys
+      PLACEREC_API_KEY_FILE: /run/secrets/placerec_keys
+    secrets:
+      - placerec_keys
     restart: unless-stopped
     stop_grace_period: 30s
+
+secrets:
+  placerec_keys:
+    file: ./placerec_keys
 
 volumes:
   placerec-store: {}

@@ -82,6 +82,36 @@ def test_compose_mounts_a_volume_at_the_store() -> None:
     assert service["build"]["dockerfile"] == "docker/Dockerfile"
 
 
+def test_the_image_fails_closed_without_keys(tmp_path: Path) -> None:
+    stage = _final_stage()
+    cmd = json.loads(next(rest for word, rest in stage if word == "CMD"))
+    image_env = _env(stage)
+    assert image_env["PLACEREC_HOST"] == "0.0.0.0" and image_env["PLACEREC_AUTH"] == "required"
+    env = server_process.quiet_env(
+        {
+            **image_env,
+            "PLACEREC_STORE": str(tmp_path / "data"),
+            "PLACEREC_HTTP_PORT": "0",
+            "PLACEREC_GRPC_PORT": "0",
+        }
+    )
+    result = subprocess.run(
+        [*server_process.placerec_cli(), *cmd[1:]], capture_output=True, text=True, env=env, timeout=60
+    )
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert "PLACEREC_API_KEY_FILE" in result.stderr and "PLACEREC_AUTH=off" in result.stderr
+
+
+def test_compose_passes_a_key_file() -> None:
+    import yaml
+
+    compose = yaml.safe_load((ROOT / "docker" / "compose.yaml").read_text())
+    service = compose["services"]["placerec"]
+    target = service["environment"]["PLACEREC_API_KEY_FILE"]
+    (secret,) = service["secrets"]
+    assert target == f"/run/secrets/{secret}" and secret in compose["secrets"]
+
+
 @pytest.mark.slow
 def test_image_command_serves_and_its_healthcheck_passes(model_dir: Path, tmp_path: Path) -> None:
     stage = _final_stage()
@@ -89,6 +119,8 @@ def test_image_command_serves_and_its_healthcheck_passes(model_dir: Path, tmp_pa
     health = next(rest for word, rest in stage if word == "HEALTHCHECK")
     health_cmd = json.loads(health[health.index("CMD") + 3 :].strip())
     assert cmd[0] == "placerec"
+    keys = tmp_path / "keys"
+    keys.write_text("ops-k3y admin\n")  # the image refuses to start without keys (next test)
     env = server_process.quiet_env(
         {
             **_env(stage),
@@ -98,6 +130,7 @@ def test_image_command_serves_and_its_healthcheck_passes(model_dir: Path, tmp_pa
             "PLACEREC_HOST": "127.0.0.1",
             "PLACEREC_HTTP_PORT": "0",
             "PLACEREC_GRPC_PORT": "0",
+            "PLACEREC_API_KEY_FILE": str(keys),
         }
     )
     process = subprocess.Popen(
