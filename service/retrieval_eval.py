@@ -3,9 +3,12 @@
 A map server holds hundreds of near-duplicate frames, not the dataset's ~10 database frames, so this
 protocol builds the map a service would: every ``map_every``-th (3) frame of the first ``map_fraction``
 (60 %) of a sequence is ingested (with the exported model, no torch, in a temporary store), and every
-``query_every``-th (4) frame of the rest is a query. Ground truth by overlap: map frame j is a positive
-of query q at threshold T when model.geometry.overlap.coverage(q, j) > T (the share of q's 5 cm world
-voxels that j also holds), for T in 20 / 40 / 60 %; a query counts at T when some map frame is a positive.
+``query_every``-th (4) frame of the rest is a query. Ground truth by overlap, as the dataset pipeline
+labels its training data (model.data.build.frameoverlap.coverage, "observed"): map frame j is a positive
+of query q at threshold T when more than T of q's 5 cm world voxels are observed by j (project into j's
+depth and agree within 10 cm), for T in 20 / 40 / 60 %; a query counts at T when it has a positive.
+Shared voxel keys would understate overlap on real depth: TUM fr3/teddy frames 3 apart share 45 % of
+their keys but observe 64 % of each other's voxels.
 
 Each query is embedded and every map frame scored: the global cosine, and the CSCC reranker score r_s of
 the ``top_n`` (20) frames of highest cosine (the candidates the service reranks). Orders of those
@@ -42,11 +45,12 @@ from typing import Any
 
 import numpy as np
 
+from model.data.build.frameoverlap import coverage
+from model.data.build.voxelsets import frame_voxel_set
 from model.data.sources import open_source
-from model.geometry.overlap import coverage
 from model.ranking import RankingConfig, final_scores, write_ranking
 from service.recognizer import Recognizer
-from service.reloc_eval import SceneSpec, SceneSpecError, frame_input, scene_voxels
+from service.reloc_eval import SceneSpec, SceneSpecError, frame_input
 from service.settings import Settings
 
 THRESHOLDS = (0.2, 0.4, 0.6)
@@ -63,7 +67,6 @@ class DenseProtocol:
     map_every: int = 3
     query_every: int = 4
     top_n: int = 20
-    overlap_stride: int = 4
 
     def __post_init__(self) -> None:
         if not 0.0 < self.map_fraction < 1.0 or self.map_every < 1 or self.query_every < 1 or self.top_n < 1:
@@ -209,14 +212,14 @@ def _score_scene(
             raise SceneSpecError(f"{spec.name}: map frames rejected: {bad[:3]}")
     map_ids = [frame_input(f, with_pose=False).frame_id for f in map_frames]
     col = {fid: j for j, fid in enumerate(map_ids)}
-    map_vox = [scene_voxels(f, proto.overlap_stride) for f in map_frames]
+    map_vox = [frame_voxel_set(f) for f in map_frames]
     m = len(map_ids)
     n = min(proto.top_n, m)
     covs, cosines, cands, locals_, query_ids, embed_ms, rerank_ms = [], [], [], [], [], [], []
     for i in query_idx:
         q = src[i]
-        vox = scene_voxels(q, proto.overlap_stride)
-        covs.append([coverage(vox, v) if len(vox) else 0.0 for v in map_vox])
+        vox = frame_voxel_set(q)
+        covs.append([coverage(vox, v) for v in map_vox])
         # One reranked query over the whole map gives every cosine and every r_s; the orders use the
         # r_s of the top_n by cosine only, as the service reranks.
         res = rec.localize(spec.name, frame_input(q, with_pose=False), top_n=m, top_k=m, return_pose=False)
@@ -240,7 +243,7 @@ def _score_scene(
         for match in res.matches:
             k = col[match.frame_id]
             if k != j:
-                pair_cov.append(coverage(map_vox[j], map_vox[k]) if len(map_vox[j]) else 0.0)
+                pair_cov.append(coverage(map_vox[j], map_vox[k]))
                 pair_cos.append(match.global_score)
     covs_a, cos_a = np.asarray(covs), np.asarray(cosines)
     pair_cov += list(covs_a.ravel())
@@ -286,7 +289,7 @@ def evaluate_retrieval(
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="placerec-retrieval-") as tmp:
-        settings = Settings(store=Path(tmp), model_dir=model_dir, refresh_interval_s=0, max_top_n=100_000)
+        settings = Settings(store=Path(tmp), model_dir=model_dir, refresh_interval_s=0, max_top_n=10_000)
         served = Recognizer.open(settings)
         try:
             shipped = served.runtime.ranking
