@@ -19,8 +19,6 @@ a finer check (create, list) ask `ApiKeys` again with the same header.
 
 from __future__ import annotations
 
-from urllib.parse import unquote
-
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from service.auth import Access, ApiKeys
@@ -51,8 +49,8 @@ def required_access(method: str, path: str) -> tuple[str | None, Access] | None:
         return None
     if not path.startswith(_MAPS) or len(path) == len(_MAPS):
         return None, "read"
+    # The ASGI path is already percent-decoded, as the routes see it: the same map id is checked.
     map_id, _, rest = path[len(_MAPS) :].partition("/")
-    map_id = unquote(map_id)
     if method in _READ_METHODS or (method == "POST" and rest in _READ_POSTS):
         return map_id, "read"
     return map_id, "write"
