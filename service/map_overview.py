@@ -17,14 +17,16 @@ import numpy as np
 
 from index import MapView
 
-# Frames whose stored points the cloud reads: ~54 KB each (3000 points x 9 float16), so the read stays
-# around 14 MB whatever the map's size; a larger budget takes more points of the same frames.
-MAX_CLOUD_FRAMES = 256
+# Frames whose stored points the cloud reads: ~54 KB each (3000 points x 9 float16), read and digest-
+# checked in ~0.2 ms each here, so the read stays near 3.5 MB and 15 ms whatever the map's size; a
+# larger budget takes more points of the same frames. Neighbouring frames of a trajectory see much
+# the same surfaces, so 64 spread along it cover what the map saw (bench/bench_viewer.py).
+MAX_CLOUD_FRAMES = 64
 # Budgets cached per view: a viewer asks for one or two.
 _BUDGETS_KEPT = 4
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Trajectory:
     """Every frame of one version, ordered by timestamp (frames without one last, by id).
 
@@ -37,7 +39,7 @@ class Trajectory:
     timestamps: tuple[float | None, ...]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class MapCloud:
     """Points of the map in map coordinates: xyz [M x 3] float32 metres, rgb [M x 3] uint8."""
 
@@ -63,10 +65,10 @@ def trajectory_of(view: MapView) -> Trajectory:
     if cached is not None:
         return cached
     poses = view.all_poses()
-    order = sorted(
-        range(len(poses.frame_ids)),
-        key=lambda i: (poses.timestamps[i] is None, poses.timestamps[i] or 0.0, poses.frame_ids[i]),
-    )
+    missing = np.fromiter((t is None for t in poses.timestamps), dtype=bool, count=len(poses.timestamps))
+    stamps = np.fromiter((t or 0.0 for t in poses.timestamps), dtype=np.float64, count=len(poses.timestamps))
+    ids = np.asarray(poses.frame_ids, dtype=str) if poses.frame_ids else np.zeros(0, dtype=str)
+    order = np.lexsort((ids, stamps, missing))
     flat = np.ascontiguousarray(poses.poses.reshape(-1, 16)[order])
     flat.setflags(write=False)
     out = Trajectory(

@@ -9,13 +9,15 @@ static and calls the public API with the key the user enters), so it is served w
 
 from __future__ import annotations
 
+import threading
+import weakref
 from typing import Annotated
 
 from fastapi import APIRouter, Query, Request, Response
 from fastapi.responses import FileResponse
 from pydantic import BaseModel, Field
 
-from service.map_overview import cloud_of, trajectory_of
+from service.map_overview import Trajectory, cloud_of, trajectory_of
 from service.rest.api_docs import STATIC_DIR
 from service.rest.context import Ctx, authorize
 from service.rest.responses import ERRORS
@@ -46,6 +48,44 @@ class TrajectoryPage(BaseModel):
     timestamps: list[float | None]
 
 
+# Serialised pages of each trajectory (a 10k-frame page is 160k numbers, ~10 ms to write): a viewer
+# walking a map asks for the same pages again, and the trajectory they come from is immutable.
+_PAGES_KEPT = 16
+_pages_lock = threading.Lock()
+_pages: weakref.WeakKeyDictionary[Trajectory, dict[tuple[str, int, int], bytes]] = weakref.WeakKeyDictionary()
+
+
+def _page_json(map_id: str, trajectory: Trajectory, offset: int, limit: int) -> bytes:
+    """The JSON of one `TrajectoryPage` (cached per trajectory)."""
+    key = (map_id, offset, limit)
+    with _pages_lock:
+        cached = _pages.get(trajectory, {}).get(key)
+    if cached is not None:
+        return cached
+    total = len(trajectory.frame_ids)
+    end = min(total, offset + limit)
+    body = (
+        TrajectoryPage.model_construct(
+            map_id=map_id,
+            map_version=trajectory.version,
+            total=total,
+            offset=offset,
+            next_offset=end if end < total else None,
+            frame_ids=list(trajectory.frame_ids[offset:end]),
+            poses=trajectory.poses[offset:end].tolist(),
+            timestamps=list(trajectory.timestamps[offset:end]),
+        )
+        .model_dump_json()
+        .encode()
+    )
+    with _pages_lock:
+        kept = _pages.setdefault(trajectory, {})
+        if len(kept) >= _PAGES_KEPT:
+            kept.pop(next(iter(kept)))
+        kept[key] = body
+    return body
+
+
 @router.get("/viewer", include_in_schema=False)
 async def viewer_page() -> FileResponse:
     """The viewer's page (its script and style are under /static/viewer/)."""
@@ -71,22 +111,8 @@ async def map_trajectory(
     recognizer = ctx.require_recognizer()
 
     def run() -> bytes:
-        trajectory = trajectory_of(recognizer.snapshot(map_id))
-        total = len(trajectory.frame_ids)
-        end = min(total, offset + limit)
-        page = TrajectoryPage.model_construct(
-            map_id=map_id,
-            map_version=trajectory.version,
-            total=total,
-            offset=offset,
-            next_offset=end if end < total else None,
-            frame_ids=list(trajectory.frame_ids[offset:end]),
-            poses=trajectory.poses[offset:end].tolist(),
-            timestamps=list(trajectory.timestamps[offset:end]),
-        )
-        return page.model_dump_json().encode()
+        return _page_json(map_id, trajectory_of(recognizer.snapshot(map_id)), offset, limit)
 
-    # Serialised once, on the worker thread: a 10k-frame page is 160k numbers.
     return Response(await ctx.call(run), media_type="application/json")
 
 
@@ -105,7 +131,7 @@ async def map_cloud(
 ) -> Response:
     """A subsampled cloud of the map's stored points, in map coordinates (binary, see the 200 response).
 
-    The points come from at most 256 frames spread evenly along the trajectory, each
+    The points come from at most 64 frames spread evenly along the trajectory, each
     giving an even share of its stored points; the same version and budget give the same points.
     """
     authorize(request, map_id, "read")

@@ -214,6 +214,12 @@ def test_a_localization_from_the_page_is_the_apis(
     assert all(stage in stages for stage in answer["timing_ms"])
     where = page.evaluate("placerecViewer.queryPixel()")
     assert where is not None and _near(page.screenshot(), where, QUERY_CAMERA, radius=3)
+    # The same request pasted as JSON gives the same answer.
+    page.evaluate(f"document.getElementById('loc-json').value = {json.dumps(json.dumps(body))}")
+    page.evaluate("document.getElementById('loc-run').click()")
+    page.wait_for("['done', 'error'].includes(document.body.dataset.localize)", timeout_s=60)
+    pasted = np.asarray(json.loads(page.evaluate("document.getElementById('loc-pose').dataset.pose")))
+    assert np.abs(pasted - api_pose).max() < 1e-6
 
 
 def test_docs_render_with_no_request_leaving_loopback(

@@ -95,8 +95,19 @@ function fitScene() {
   const helper = Math.abs(scene.up[0]) < 0.9 ? [1, 0, 0] : [0, 1, 0];
   scene.e1 = norm(cross(helper, scene.up));
   scene.e2 = cross(scene.up, scene.e1);
-  scene.centre = [(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, (lo[2] + hi[2]) / 2];
-  scene.radius = Math.max(0.5, Math.hypot(hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]) / 2);
+  // Framed on the cameras, with the surfaces around them: at most 3 trajectory radii (and 1 m) out.
+  const cloudRadius = Math.max(0.5, Math.hypot(hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]) / 2);
+  if (n) {
+    const mean = [0, 0, 0];
+    for (let i = 0; i < n; i++) { const c = frameCentre(i); for (let k = 0; k < 3; k++) mean[k] += c[k] / n; }
+    let spread = 0;
+    for (let i = 0; i < n; i++) spread = Math.max(spread, Math.hypot(...sub(frameCentre(i), mean)));
+    scene.centre = mean;
+    scene.radius = Math.min(cloudRadius, Math.max(1.0, 3 * spread));
+  } else {
+    scene.centre = [(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, (lo[2] + hi[2]) / 2];
+    scene.radius = cloudRadius;
+  }
   topView();
 }
 
@@ -223,23 +234,29 @@ function draw() {
   for (let i = 0; i < n; i++) {
     if (!isNaN(projected[2 * i])) ctx2d.fillRect(projected[2 * i] - 2, projected[2 * i + 1] - 2, 4, 4);
   }
+  const labelled = [];
   for (const [i, score] of scene.matches) {
     strokeSegments(proj, frustumLines(scene.poses[i], size * 1.5), COLOURS.match, 2);
-    label(proj, frameCentre(i), score.toFixed(3), COLOURS.match);
+    // Neighbouring matches would print over each other: label those 40 px from any labelled one.
+    const q = proj.project(frameCentre(i));
+    if (q && labelled.every((l) => Math.hypot(l[0] - q[0], l[1] - q[1]) > 40)) {
+      labelled.push(q);
+      label(proj, frameCentre(i), score.toFixed(3), COLOURS.match);
+    }
   }
   if (scene.selected >= 0) strokeSegments(proj, frustumLines(scene.poses[scene.selected], size * 1.8), COLOURS.sel, 2);
   if (scene.query) {
     strokeSegments(proj, frustumLines(scene.query, size * 2.5), COLOURS.query, 3);
-    label(proj, apply(scene.query, [0, 0, 0]), "query", COLOURS.query);
+    label(proj, apply(scene.query, [0, 0, 0]), "query", COLOURS.query, true);
   }
   ctx2d.setTransform(1, 0, 0, 1, 0, 0);
 }
 
-function label(proj, p, text, colour) {
+function label(proj, p, text, colour, below = false) {
   const q = proj.project(p);
   if (!q) return;
   ctx2d.font = "12px system-ui, sans-serif"; ctx2d.fillStyle = colour;
-  ctx2d.fillText(text, q[0] + 8, q[1] - 8);
+  ctx2d.fillText(text, q[0] + 8, below ? q[1] + 18 : q[1] - 8);
 }
 
 // ---- maps and frames -----------------------------------------------------------------------------
