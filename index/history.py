@@ -128,8 +128,10 @@ def pruned(manifest: Manifest, keep: set[int], live: set[str], map_name: str) ->
 def remove_unkept(
     dataset: lance.LanceDataset, records_dir: Path, keep: set[int], grace_s: float, map_name: str
 ) -> tuple[int, int]:
-    """Have Lance delete the versions older than the head that are not in `keep` and whose manifest is
-    older than `grace_s` seconds, with every file only they used; returns (versions, bytes) removed.
+    """Have Lance delete the versions older than the head that are not in `keep` and were superseded
+    (the next version's manifest written) more than `grace_s` seconds ago, with every file only they
+    used; returns (versions, bytes) removed. A reader elsewhere reads a version until it refreshes
+    after it was superseded, so that is when its grace starts, not when it was written.
 
     The caller holds the map's writer lock, so no commit is in flight and no file of a failed one can
     still be on its way: Lance may delete unreferenced files at once (`delete_unverified`).
@@ -138,11 +140,11 @@ def remove_unkept(
     head = int(dataset.version)
     old = []
     with lance_errors(map_name, "list versions"):
-        versions = [int(v["version"]) for v in dataset.versions()]
-    for version in versions:
+        versions = sorted(int(v["version"]) for v in dataset.versions())
+    for version, successor in zip(versions, versions[1:], strict=False):
         if version >= head or version in keep:
             continue
-        if _manifest_age(records_dir, version, now) >= grace_s:
+        if _manifest_age(records_dir, successor, now) >= grace_s:
             old.append(version)
     if not old:
         return 0, 0
@@ -157,4 +159,4 @@ def _manifest_age(records_dir: Path, version: int, now: float) -> float:
     for rel in lance_manifest_paths(version):
         with contextlib.suppress(FileNotFoundError):
             return now - os.stat(records_dir / rel).st_mtime
-    return float("inf")
+    return 0.0  # not found: count it as just written (keep)

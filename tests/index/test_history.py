@@ -212,3 +212,26 @@ def test_verify_of_a_map_whose_history_another_writer_compacted(tmp_path: Path) 
     writer.compact_history()
     report = reader.verify()  # checks the history as it now is, not the one it read at open
     assert report.rows == len(state)
+
+
+def test_the_grace_period_starts_when_a_version_is_superseded(tmp_path: Path) -> None:
+    """A version written long ago but the head until a moment ago is what readers elsewhere hold:
+    its files stay for the grace period counted from its successor's commit (with grace_s=0 this
+    reader's reads fail)."""
+    import os
+    import time
+
+    store = _store(tmp_path / "store", HistoryPolicy(keep_versions=1, compact_every=0, grace_s=600.0))
+    writer, state = _filled(store)
+    for i in range(3):  # appends: compaction then merges them in one Lance version
+        writer.add_frames([make_record(f"new{i}")])
+        state[f"new{i}"] = 0
+    hour_ago = time.time() - 3600
+    for path in (store.root / "h" / "records.lance" / "_versions").iterdir():
+        os.utime(path, (hour_ago, hour_ago))  # the head (and all before it) written an hour ago
+    view, old_state = store.open_map("h").snapshot(), dict(state)
+    report = writer.compact_history()  # rewrites the head's fragments as a new version, drops the rest
+    assert report.fragments_merged > 0 and report.versions_dropped > 0
+    assert view.version not in [v.version for v in writer.versions()]
+    check_view(view, old_state)  # superseded a moment ago: its files are still there for readers
+    check_view(writer.snapshot(), state)
