@@ -3,7 +3,7 @@
 #   docker run -p 8000:8000 -p 50051:50051 -v placerec-store:/data \
 #     -v "$PWD/keys:/run/secrets/placerec_keys:ro" -e PLACEREC_API_KEY_FILE=/run/secrets/placerec_keys placerec
 # The image binds 0.0.0.0 and so fails closed: it refuses to start without API keys (a key file with
-# `KEY SCOPE...` lines, README "Service"), unless told `-e PLACEREC_AUTH=off` for a trusted network.
+# `KEY SCOPE...` lines, docs/operations.md), unless told `-e PLACEREC_AUTH=off` for a trusted network.
 # The shipped model (model/weights/cpu) is copied to /opt/placerec/model; mount another model folder
 # there (or set PLACEREC_MODEL_DIR) to serve a different one.
 
