@@ -233,5 +233,6 @@ def test_the_grace_period_starts_when_a_version_is_superseded(tmp_path: Path) ->
     report = writer.compact_history()  # rewrites the head's fragments as a new version, drops the rest
     assert report.fragments_merged > 0 and report.versions_dropped > 0
     assert view.version not in [v.version for v in writer.versions()]
-    check_view(view, old_state)  # superseded a moment ago: its files are still there for readers
+    # superseded a moment ago: its files are still there for readers (every record read in full)
+    check_view(view, old_state, full_records=len(old_state))
     check_view(writer.snapshot(), state)
