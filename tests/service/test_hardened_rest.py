@@ -129,3 +129,22 @@ def test_a_percent_encoded_newline_cannot_forge_a_log_line(keyed) -> None:
     lines = keyed.log.read_text().splitlines()
     assert not any(line.startswith("2026-01-01") for line in lines)
     assert any("/v1/maps/x\\n2026-01-01" in line for line in lines)
+
+
+def test_the_openapi_document_states_the_enforced_limits(keyed) -> None:
+    doc = httpx.get(keyed.rest_url + "/openapi.json", timeout=30).json()
+    schemas = doc["components"]["schemas"]
+    top_n = schemas["LocalizeRequest"]["properties"]["top_n"]["anyOf"][0]
+    assert top_n["maximum"] == 200  # Settings.max_top_n, not the schema's hard cap
+    assert schemas["IngestRequest"]["properties"]["frames"]["maxItems"] == 64
+    assert schemas["CreateMapRequest"]["properties"]["map_id"]["pattern"] == "^[a-z0-9][a-z0-9_.-]{0,63}$"
+    for path, operations in doc["paths"].items():
+        for operation in operations.values():
+            for parameter in operation.get("parameters", []):
+                if parameter["name"] == "map_id":
+                    assert parameter["schema"]["pattern"] == "^[a-z0-9][a-z0-9_.-]{0,63}$", path
+    too_many = {**query_of(synthetic_frame(1)), "top_n": 201}
+    reply = httpx.post(
+        keyed.rest_url + "/v1/maps/office/localize", json=too_many, headers=_auth(ADMIN), timeout=60
+    )
+    assert reply.status_code == 422 and reply.json()["field"] == "top_n"
