@@ -11,7 +11,8 @@ each first once right after the server opened the map (the store's files may sti
 `--repeats` times ("warm": the per-version caches), then once after each of `--commits` commits (a
 frame deleted: a new version, so the pose scan, the points read and the serialisation all run again,
 the case of a served map that is being extended); p50 / p99 in ms. The two reads are also timed in
-process on a freshly opened map (no HTTP).
+process (no HTTP) on a freshly opened map and after each commit, wall and CPU time: on a shared machine
+the CPU time says what the reads cost without the other work. The load average is printed with them.
 
 `--browser` also ingests TUM fr3/teddy (its 190 frames with ground truth, less frame 101) over REST
 into another server and opens it in headless Chromium `--loads` times: the page's own "drawn in"
@@ -24,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import time
@@ -59,38 +61,42 @@ def timed_get(http: httpx.Client, path: str) -> tuple[float, int]:
     return ms, len(response.content)
 
 
-def in_process(store: Path) -> dict:
-    """The first read of both on a freshly opened map, in process (no HTTP)."""
+def in_process(store: Path, commits: int) -> dict:
+    """The reads in process (no HTTP) on a freshly opened map, then after each of `commits` commits:
+    wall and CPU milliseconds (CPU time of the process, all threads: what the reads cost on a machine
+    that other work is not slowing down)."""
     from index import MapStore
     from service.map_overview import cloud_of, trajectory_of
-    from service.rest.routes_viewer import TrajectoryPage
+    from service.rest.routes_viewer import _page_json
+
+    def run(view) -> dict[str, tuple[float, float]]:
+        out = {}
+        for name, read in (
+            ("trajectory_1000", lambda: _page_json(MAP, trajectory_of(view), 0, 1000)),
+            ("trajectory_10000", lambda: _page_json(MAP, trajectory_of(view), 0, 10_000)),
+            ("cloud_50000", lambda: cloud_of(view, 50_000).to_bytes()),
+        ):
+            wall, cpu = time.perf_counter(), time.process_time()
+            read()
+            out[name] = ((time.perf_counter() - wall) * 1000, (time.process_time() - cpu) * 1000)
+        return out
 
     with MapStore(store).open_map(MAP) as m:
         view = m.snapshot()
-        view.fetch_geometry(view.frame_ids()[:1])  # the storage library's first-read set-up, not ours
-        start = time.perf_counter()
-        t = trajectory_of(view)
-        scanned = time.perf_counter()
-        TrajectoryPage.model_construct(
-            map_id=MAP,
-            map_version=t.version,
-            total=len(t.frame_ids),
-            offset=0,
-            next_offset=None,
-            frame_ids=list(t.frame_ids),
-            poses=t.poses.tolist(),
-            timestamps=list(t.timestamps),
-        ).model_dump_json()
-        serialised = time.perf_counter()
-        cloud = cloud_of(view, 50_000)
-        cloud.to_bytes()
-        clouded = time.perf_counter()
+        ids = view.frame_ids()
+        view.fetch_geometry(ids[-1:])  # the storage library's first-read set-up, not ours
+        first = run(view)
+        after: list[dict[str, tuple[float, float]]] = []
+        for k in range(commits):
+            m.delete_frames([ids[-2 - k]])
+            after.append(run(m.snapshot()))
     return {
-        "trajectory_scan_ms": round((scanned - start) * 1000, 1),
-        "trajectory_json_ms": round((serialised - scanned) * 1000, 1),
-        "cloud_ms": round((clouded - serialised) * 1000, 1),
-        "cloud_points": len(cloud.xyz),
-        "cloud_frames_read": cloud.frames_sampled,
+        name: {
+            "first_read_ms": round(first[name][0], 1),
+            "after_commit_wall": percentiles([a[name][0] for a in after]),
+            "after_commit_cpu": percentiles([a[name][1] for a in after]),
+        }
+        for name in first
     }
 
 
@@ -234,9 +240,11 @@ def main() -> None:
             "points_per_frame": args.points,
             "model": model_source,
             "build_s": round(build_s, 1),
-            "in_process_first_read": in_process(store),
+            "load_average_before": [round(x, 2) for x in os.getloadavg()],
+            "in_process": in_process(store, args.commits),
             "http": endpoints(store, model, args.repeats, args.commits, tmp),
         }
+        result["load_average_after_http"] = [round(x, 2) for x in os.getloadavg()]
         if args.browser:
             result["browser_teddy"] = browser_render(model, args.loads, tmp, args.screenshots)
     text = json.dumps(result, indent=2)

@@ -18,10 +18,10 @@ import numpy as np
 from index import MapView
 
 # Frames whose stored points the cloud reads: ~54 KB each (3000 points x 9 float16), read and digest-
-# checked in ~0.2 ms each here, so the read stays near 3.5 MB and 15 ms whatever the map's size; a
-# larger budget takes more points of the same frames. Neighbouring frames of a trajectory see much
-# the same surfaces, so 64 spread along it cover what the map saw (bench/bench_viewer.py).
-MAX_CLOUD_FRAMES = 64
+# checked again after every commit, so their number bounds the cost whatever the map's size (see
+# docs/viewer.md for the figures); a larger budget takes more points of the same frames. Neighbouring
+# frames of a trajectory see much the same surfaces, so a few dozen spread along it show what it saw.
+MAX_CLOUD_FRAMES = 32
 # Budgets cached per view: a viewer asks for one or two.
 _BUDGETS_KEPT = 4
 
