@@ -172,3 +172,44 @@ def test_the_package_ships_every_static_file() -> None:
     present = {p for p in STATIC.rglob("*") if p.is_file()}
     assert present and present == shipped
     assert {"LICENSE", "NOTICE"} <= {p.name for p in (STATIC / "swagger-ui").iterdir()}
+
+
+def test_the_cloud_reads_a_bounded_number_of_frames_spread_along_the_trajectory(tmp_path: Path) -> None:
+    # 80 frames at x = 0..79 m, each storing 50 points at its camera centre: the cloud of a map larger
+    # than MAX_CLOUD_FRAMES reads that many frames, evenly from first to last.
+    from index import FrameRecord, Intrinsics, MapConfig, MapStore
+    from service.map_overview import MAX_CLOUD_FRAMES, cloud_of, trajectory_of
+
+    config = MapConfig(model_fingerprint="test", descriptor_dim=8, num_centres=4, centre_dim=4, max_points=50)
+    rng = np.random.default_rng(0)
+    store = MapStore(tmp_path / "store")
+    store.create_map("line", config)
+    with store.open_map("line") as m:
+        records = []
+        for i in range(80):
+            descriptor = rng.standard_normal(8).astype(np.float32)
+            points = np.zeros((50, 9), dtype=np.float16)
+            points[:, 6:9] = 0.5
+            records.append(
+                FrameRecord(
+                    frame_id=f"f{i:02d}",
+                    pose=_pose(float(i)),
+                    intrinsics=Intrinsics(500.0, 500.0, 320.0, 240.0, 640, 480),
+                    model_fingerprint="test",
+                    descriptor=descriptor / np.linalg.norm(descriptor),
+                    centres=rng.standard_normal((4, 4)).astype(np.float16),
+                    centre_xyz=rng.standard_normal((4, 3)).astype(np.float32),
+                    points=points,
+                    timestamp=float(i),
+                )
+            )
+        m.add_frames(records)
+        view = m.snapshot()
+        assert trajectory_of(view).frame_ids[:3] == ("f00", "f01", "f02")
+        cloud = cloud_of(view, 10_000)
+        assert cloud.frames_sampled == MAX_CLOUD_FRAMES < 80
+        xs = np.unique(cloud.xyz[:, 0].round())
+        assert len(xs) == MAX_CLOUD_FRAMES and xs[0] == 0 and xs[-1] == 79
+        assert np.diff(xs).max() <= np.ceil(79 / (MAX_CLOUD_FRAMES - 1))
+        assert len(cloud.xyz) == MAX_CLOUD_FRAMES * 50 and (cloud.rgb == 128).all()
+        assert len(cloud_of(view, 100).xyz) == 100
