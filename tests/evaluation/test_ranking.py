@@ -36,6 +36,6 @@ def test_weights_outside_the_authors_clamp_are_refused(weight: float) -> None:
 
 def test_unknown_mode_and_mismatched_shapes_are_refused() -> None:
     with pytest.raises(ValueError, match="mode"):
-        RankingConfig(mode="global")  # type: ignore[arg-type]
+        RankingConfig(mode="nearest")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="shape"):
         final_scores(np.zeros(3), np.zeros(4), RankingConfig())

@@ -107,7 +107,7 @@ def test_load_errors_are_value_errors() -> None:
 
 @pytest.mark.parametrize(
     ("ranking", "match"),
-    [({"mode": "global"}, "ranking mode"), ({"mode": "fused", "global_weight": 2}, "global_weight")],
+    [({"mode": "nearest"}, "ranking mode"), ({"mode": "fused", "global_weight": 2}, "global_weight")],
 )
 def test_bad_ranking_in_the_reranker_sidecar(model_copy: Path, ranking: dict, match: str) -> None:
     path = model_copy / "reranker.onnx.json"
