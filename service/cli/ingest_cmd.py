@@ -49,6 +49,7 @@ def ingest(
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON summary on stdout.")] = False,
 ) -> None:
     """Add a dataset sequence's frames to a map, over REST or straight into a store."""
+    from model.data.errors import DatasetFormatError
     from service.cli.batch_inputs import BatchInputError, from_source
 
     try:
@@ -101,6 +102,8 @@ def ingest(
             flush()
     except TargetError as exc:
         _fail(str(exc), exc.exit_code, as_json)
+    except DatasetFormatError as exc:  # a frame read as the sequence is walked (a bad pose file...)
+        _fail(str(exc), EXIT_BAD_INPUT, as_json)
     finally:
         target.close()
     seconds = time.perf_counter() - start

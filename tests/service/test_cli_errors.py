@@ -65,6 +65,12 @@ def test_a_pose_beyond_the_tolerance_is_one_line(shared_data: Path, tmp_path: Pa
     for command in ("ingest", "localize"):
         result = _run(command, str(data), "--map", "m", "--source", "7scenes", "--store", str(tmp_path / "s"))
         _assert_one_line_error(result, 2, "frame-000000.pose.txt", "determinant is 1.157")
+    as_json = _run(
+        "ingest", str(data), "--map", "m", "--source", "7scenes", "--store", str(tmp_path / "s"), "--json"
+    )
+    assert as_json.returncode == 2 and "Traceback" not in as_json.stderr
+    summary = json.loads(as_json.stdout)
+    assert summary["ok"] is False and "determinant is 1.157" in summary["error"]
 
 
 def test_a_store_path_that_is_a_file_is_one_line(tmp_path: Path) -> None:
