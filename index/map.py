@@ -608,7 +608,7 @@ class Map:
             except _NothingMerged:
                 merged = 0
             manifest = self._manifest
-            self._maybe_rebuild_slab(policy)
+        self._maybe_rebuild_slab(policy)
         pinned = {v.version for v in list(self._pins)}
         keep = kept_versions(manifest, policy, pinned)
         dropped = len(manifest.versions) - len(keep)
