@@ -12,6 +12,15 @@ the number of versions the manifest keeps. `--no-compaction` turns the scheduled
 (`HistoryPolicy.compact_every=0`): what the store did before history was bounded. `--grace-s` sets
 how long the files of dropped versions stay for readers elsewhere (the default policy's 60 s means
 the disk levels off only after the first minute of commits).
+
+Measured on the shared 2-core development VM (load average ~8 from other work, so single medians
+move by +-30%), 200 frames, replace mode:
+  --commits 3000                  first 100 median 148 ms, last 100 180 ms; 8-12.5 MB, 1000-1700 files,
+                                  18-70 versions kept at the checkpoints 500..3000 (596 s)
+  --commits 3000 --grace-s 0      first 100 median 140 ms, last 100 140 ms; 2.0-3.0 MB, 126-334 files
+                                  (504 s)
+  --commits 1000 --no-compaction  first 100 median 190 ms, last 100 646 ms; 8.6 MB at 250 commits ->
+                                  36 MB at 1000 (3209 files, 1002 versions), growing linearly (690 s)
 """
 
 from __future__ import annotations
