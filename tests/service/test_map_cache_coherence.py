@@ -9,6 +9,7 @@ no 503 "corrupt".
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -27,14 +28,16 @@ MAP = "/v1/maps/shared"
 
 
 @pytest.fixture(scope="module")
-def two_servers(model_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, str]]:
+def two_servers(
+    model_dir: Path, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[list[tuple[str, Path]]]:
     root = tmp_path_factory.mktemp("two-servers")
     store = root / "store"
     servers = []
     try:
         for name in ("a", "b"):
             servers.append(server_process.start(store, model_dir, root / f"{name}.log", args=["--no-grpc"]))
-        yield servers[0].rest_url, servers[1].rest_url
+        yield [(srv.rest_url, srv.log) for srv in servers]
     finally:
         for srv in servers:
             server_process.stop(srv)
@@ -57,7 +60,7 @@ def _top_match(http: httpx.Client, seed: int) -> tuple[str, list[str]]:
 
 @pytest.mark.slow
 def test_a_map_deleted_and_recreated_elsewhere_is_served_as_it_now_is(two_servers) -> None:
-    url_a, url_b = two_servers
+    (url_a, log_a), (url_b, _) = two_servers
     with httpx.Client(base_url=url_a, timeout=120) as a, httpx.Client(base_url=url_b, timeout=120) as b:
         assert a.post("/v1/maps", json={"map_id": "shared"}).status_code == 201
         _ingest(a, {"old0": 0, "old1": 1, "old2": 2})
@@ -76,8 +79,15 @@ def test_a_map_deleted_and_recreated_elsewhere_is_served_as_it_now_is(two_server
         assert a.get(f"{MAP}/frames/new0").status_code == 200
         assert a.get(f"{MAP}/frames/old0").status_code == 404
 
-        # Deleted elsewhere (and not re-created): A answers 404 for reads and writes, never 503.
+        # Deleted elsewhere (and not re-created): A drops it without being asked (its refresher, every
+        # 2 s, closes the ghost, so the deleted files are freed), and answers 404, never 503.
+        dropped = "map 'shared' was deleted or re-created by another process"
+        seen = log_a.read_text().count(dropped)
         assert b.delete(MAP).status_code == 204
+        deadline = time.monotonic() + 20
+        while log_a.read_text().count(dropped) == seen and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert log_a.read_text().count(dropped) == seen + 1
         query = {**query_of(synthetic_frame(11)), "rerank": False}
         for response in (
             a.post(f"{MAP}/localize", json=query),
