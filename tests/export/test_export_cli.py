@@ -73,9 +73,10 @@ def test_export_checkpoint(tmp_path: Path) -> None:
     ("args", "message"),
     [
         (["--variant", "test"], "--random-init"),
-        (["--variant", "nope", "--random-init"], "unknown variant"),
+        # These two get past argument parsing and import torch in the subprocess (several seconds).
+        pytest.param(["--variant", "nope", "--random-init"], "unknown variant", marks=pytest.mark.slow),
         ([], "exactly one of"),
-        (["--checkpoint", "missing.pt"], "not found"),
+        pytest.param(["--checkpoint", "missing.pt"], "not found", marks=pytest.mark.slow),
     ],
 )
 def test_bad_arguments(tmp_path: Path, args: list[str], message: str) -> None:

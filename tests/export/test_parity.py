@@ -1,7 +1,7 @@
 """Every registered variant exports to a model folder whose ONNX graphs agree with torch on real frames.
 
-Each variant is exported once per session (module fixture) with perturbed weights; the paper variant
-(30 M parameters) is marked slow. The graphs run through service.runtime, as in serving.
+Each variant is exported once per session (module fixture) with perturbed weights; every variant is
+marked slow (an export and its comparison take about 25 s of CPU, the paper variant more). The graphs run through service.runtime, as in serving.
 
 Tolerance 1e-4 on every output, with two exemptions where the function itself is discontinuous and
 float32 rounding (ONNX Runtime's and torch's differ in the last bits) picks one of two exact answers:
@@ -37,7 +37,9 @@ FAST = sorted(name for name in VARIANTS if name != "paper")
 
 
 @pytest.fixture(
-    scope="module", params=[pytest.param("paper", marks=pytest.mark.slow), *FAST], ids=lambda name: name
+    scope="module",
+    params=[pytest.param(name, marks=pytest.mark.slow) for name in ["paper", *FAST]],
+    ids=lambda name: name,
 )
 def exported(request, tmp_path_factory, perturb) -> tuple[CSCPRModel, ModelRuntime]:
     torch.manual_seed(0)

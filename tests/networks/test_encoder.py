@@ -11,7 +11,10 @@ from model.geometry.preprocess import NetworkInput
 from model.variants import VARIANTS, get_variant
 
 
-@pytest.mark.parametrize("name", sorted(VARIANTS))
+# The test variant in the fast lane; the larger ones take 5-30 s of CPU each (marked slow).
+@pytest.mark.parametrize(
+    "name", [n if n == "test" else pytest.param(n, marks=pytest.mark.slow) for n in sorted(VARIANTS)]
+)
 def test_every_variant_runs_forward_and_backward(name: str, batch2: dict[str, torch.Tensor]) -> None:
     cfg = get_variant(name)
     torch.manual_seed(0)

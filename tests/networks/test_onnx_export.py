@@ -43,6 +43,7 @@ def inline_initializer_identities(path: Path) -> None:
     onnx.save(model, str(path))
 
 
+@pytest.mark.slow
 def test_test_variant_exports_with_a_dynamic_batch(
     tmp_path: Path, batch2: dict[str, torch.Tensor], frames: list[NetworkInput]
 ) -> None:
