@@ -43,10 +43,22 @@ def _cloud(response) -> tuple[np.ndarray, np.ndarray]:
     return xyz, rgb
 
 
-@pytest.fixture()
-def keyed(make_app):
-    """An app with keys on: admin, a reader of map "a" only, a reader of every map."""
-    return make_app(api_keys=["admin admin", "reader-a read:a", "reader-all read:*"])
+@pytest.fixture(scope="module")
+def keyed(model_dir: Path, tmp_path_factory: pytest.TempPathFactory):
+    """One app for the module (each test its own maps), keys on: admin, a reader of the maps "a-*" only,
+    a reader of every map."""
+    from fastapi.testclient import TestClient
+
+    from service.rest import create_app
+    from service.settings import Settings
+
+    settings = Settings(
+        store=tmp_path_factory.mktemp("viewer-store"),
+        model_dir=model_dir,
+        api_keys=["admin admin", "reader-a read:a-*", "reader-all read:*"],
+    )
+    with TestClient(create_app(None, settings), raise_server_exceptions=False) as client:
+        yield client
 
 
 def test_trajectory_pages_in_time_order_with_the_stored_poses(keyed) -> None:
@@ -57,8 +69,8 @@ def test_trajectory_pages_in_time_order_with_the_stored_poses(keyed) -> None:
         if t is not None:
             body["timestamp"] = t
         frames.append(body)
-    _ingest(keyed, "a", frames)
-    first = keyed.get("/v1/maps/a/trajectory?limit=2", headers=_auth("reader-a"))
+    _ingest(keyed, "a-pages", frames)
+    first = keyed.get("/v1/maps/a-pages/trajectory?limit=2", headers=_auth("reader-a"))
     assert first.status_code == 200, first.text
     page = first.json()
     assert page["total"] == 5 and page["offset"] == 0 and page["next_offset"] == 2
@@ -67,7 +79,7 @@ def test_trajectory_pages_in_time_order_with_the_stored_poses(keyed) -> None:
     poses = page["poses"]
     while page["next_offset"] is not None:
         page = keyed.get(
-            f"/v1/maps/a/trajectory?offset={page['next_offset']}&limit=2", headers=_auth("reader-a")
+            f"/v1/maps/a-pages/trajectory?offset={page['next_offset']}&limit=2", headers=_auth("reader-a")
         ).json()
         walked += page["frame_ids"]
         poses += page["poses"]
@@ -75,87 +87,89 @@ def test_trajectory_pages_in_time_order_with_the_stored_poses(keyed) -> None:
     for frame_id, pose in zip(walked, poses, strict=True):
         i = int(frame_id[1:])
         np.testing.assert_allclose(np.reshape(pose, (4, 4)), _pose(0.5 * i, 0.2 * i), atol=1e-12)
-    beyond = keyed.get("/v1/maps/a/trajectory?offset=9", headers=_auth("reader-a")).json()
+    beyond = keyed.get("/v1/maps/a-pages/trajectory?offset=9", headers=_auth("reader-a")).json()
     assert beyond["frame_ids"] == [] and beyond["total"] == 5 and beyond["next_offset"] is None
     for bad in ("limit=0", "limit=10001", "offset=-1"):
-        assert keyed.get(f"/v1/maps/a/trajectory?{bad}", headers=_auth("reader-a")).status_code == 422
+        assert keyed.get(f"/v1/maps/a-pages/trajectory?{bad}", headers=_auth("reader-a")).status_code == 422
 
 
 def test_a_commit_shows_at_once_in_both_reads(keyed) -> None:
-    _ingest(keyed, "a", [synthetic_frame(0, "f0")])
-    before = keyed.get("/v1/maps/a/trajectory", headers=_auth("reader-a")).json()
-    cloud_before = keyed.get("/v1/maps/a/cloud", headers=_auth("reader-a"))
-    _ingest(keyed, "a", [synthetic_frame(1, "f1", _pose(3.0))])
-    after = keyed.get("/v1/maps/a/trajectory", headers=_auth("reader-a")).json()
-    cloud_after = keyed.get("/v1/maps/a/cloud", headers=_auth("reader-a"))
+    _ingest(keyed, "a-commit", [synthetic_frame(0, "f0")])
+    before = keyed.get("/v1/maps/a-commit/trajectory", headers=_auth("reader-a")).json()
+    cloud_before = keyed.get("/v1/maps/a-commit/cloud", headers=_auth("reader-a"))
+    _ingest(keyed, "a-commit", [synthetic_frame(1, "f1", _pose(3.0))])
+    after = keyed.get("/v1/maps/a-commit/trajectory", headers=_auth("reader-a")).json()
+    cloud_after = keyed.get("/v1/maps/a-commit/cloud", headers=_auth("reader-a"))
     assert before["total"] == 1 and after["total"] == 2
     assert after["map_version"] > before["map_version"]
     assert int(cloud_after.headers["x-map-version"]) == after["map_version"]
     assert int(cloud_after.headers["x-frames-sampled"]) == 2
     assert int(cloud_after.headers["x-point-count"]) > int(cloud_before.headers["x-point-count"])
-    keyed.delete("/v1/maps/a/frames/f0", headers=_auth("admin"))
-    assert keyed.get("/v1/maps/a/trajectory", headers=_auth("reader-a")).json()["frame_ids"] == ["f1"]
+    keyed.delete("/v1/maps/a-commit/frames/f0", headers=_auth("admin"))
+    assert keyed.get("/v1/maps/a-commit/trajectory", headers=_auth("reader-a")).json()["frame_ids"] == ["f1"]
 
 
 def test_cloud_is_in_map_coordinates_and_keeps_the_budget(keyed) -> None:
-    # The same frame at the origin (map "a") and moved and turned (map "b"): the clouds differ by
+    # The same frame at the origin (map "a-coords") and moved and turned (map "b-coords"): the clouds differ by
     # exactly that pose, point for point.
     pose = _pose(2.0, 0.7)
     pose[1, 3] = -1.0
-    _ingest(keyed, "a", [synthetic_frame(3, "f")])
-    _ingest(keyed, "b", [synthetic_frame(3, "f", pose)])
-    stored = keyed.get("/v1/maps/a/frames/f", headers=_auth("reader-all")).json()["num_points"]
-    at_origin, rgb_a = _cloud(keyed.get("/v1/maps/a/cloud", headers=_auth("reader-all")))
-    moved, rgb_b = _cloud(keyed.get("/v1/maps/b/cloud", headers=_auth("reader-all")))
+    _ingest(keyed, "a-coords", [synthetic_frame(3, "f")])
+    _ingest(keyed, "b-coords", [synthetic_frame(3, "f", pose)])
+    stored = keyed.get("/v1/maps/a-coords/frames/f", headers=_auth("reader-all")).json()["num_points"]
+    at_origin, rgb_a = _cloud(keyed.get("/v1/maps/a-coords/cloud", headers=_auth("reader-all")))
+    moved, rgb_b = _cloud(keyed.get("/v1/maps/b-coords/cloud", headers=_auth("reader-all")))
     assert len(at_origin) == stored > 100
     np.testing.assert_allclose(moved, at_origin @ pose[:3, :3].T + pose[:3, 3], atol=1e-4)
     assert np.array_equal(rgb_a, rgb_b) and rgb_a.std() > 0
     # The camera looks down +z at a wall 1.5-3 m away (wire_frames.synthetic_depth).
     assert 1.0 < at_origin[:, 2].min() and at_origin[:, 2].max() < 4.5
-    small, _ = _cloud(keyed.get("/v1/maps/a/cloud?max_points=7", headers=_auth("reader-all")))
+    small, _ = _cloud(keyed.get("/v1/maps/a-coords/cloud?max_points=7", headers=_auth("reader-all")))
     assert len(small) == 7
     assert (
         small.tolist()
-        == _cloud(keyed.get("/v1/maps/a/cloud?max_points=7", headers=_auth("reader-all")))[0].tolist()
+        == _cloud(keyed.get("/v1/maps/a-coords/cloud?max_points=7", headers=_auth("reader-all")))[0].tolist()
     )
     for bad in ("max_points=0", "max_points=500001"):
-        assert keyed.get(f"/v1/maps/a/cloud?{bad}", headers=_auth("reader-all")).status_code == 422
+        assert keyed.get(f"/v1/maps/a-coords/cloud?{bad}", headers=_auth("reader-all")).status_code == 422
 
 
 def test_reads_honour_keys_and_map_scopes(keyed) -> None:
-    _ingest(keyed, "a", [synthetic_frame(0, "f0")])
-    _ingest(keyed, "b", [synthetic_frame(1, "f1")])
+    _ingest(keyed, "a-scopes", [synthetic_frame(0, "f0")])
+    _ingest(keyed, "b-scopes", [synthetic_frame(1, "f1")])
     for path in ("trajectory", "cloud"):
-        assert keyed.get(f"/v1/maps/a/{path}").status_code == 401
-        assert keyed.get(f"/v1/maps/a/{path}", headers=_auth("wrong")).status_code == 401
-        assert keyed.get(f"/v1/maps/b/{path}", headers=_auth("reader-a")).status_code == 403
-        assert keyed.get(f"/v1/maps/a/{path}", headers=_auth("reader-a")).status_code == 200
+        assert keyed.get(f"/v1/maps/a-scopes/{path}").status_code == 401
+        assert keyed.get(f"/v1/maps/a-scopes/{path}", headers=_auth("wrong")).status_code == 401
+        assert keyed.get(f"/v1/maps/b-scopes/{path}", headers=_auth("reader-a")).status_code == 403
+        assert keyed.get(f"/v1/maps/a-scopes/{path}", headers=_auth("reader-a")).status_code == 200
         assert keyed.get(f"/v1/maps/nope/{path}", headers=_auth("reader-all")).status_code == 404
     # The page holds no data: it loads without a key, and asks for one through the API.
     assert keyed.get("/viewer").status_code == 200
 
 
-def test_empty_map_reads(client) -> None:
-    assert client.post("/v1/maps", json={"map_id": "empty"}).status_code == 201
-    page = client.get("/v1/maps/empty/trajectory").json()
+def test_empty_map_reads(keyed) -> None:
+    assert keyed.post("/v1/maps", json={"map_id": "a-empty"}, headers=_auth("admin")).status_code == 201
+    page = keyed.get("/v1/maps/a-empty/trajectory", headers=_auth("reader-a")).json()
     assert page["total"] == 0 and page["frame_ids"] == [] and page["next_offset"] is None
-    cloud = client.get("/v1/maps/empty/cloud")
+    cloud = keyed.get("/v1/maps/a-empty/cloud", headers=_auth("reader-a"))
     assert cloud.status_code == 200 and cloud.content == b"" and cloud.headers["x-point-count"] == "0"
 
 
-def test_page_docs_and_assets_come_from_this_server(shared_client) -> None:
-    page = shared_client.get("/viewer")
+def test_page_docs_and_assets_come_from_this_server(keyed) -> None:
+    # The page, its assets and /docs need no key.
+    page = keyed.get("/viewer")
     assert page.headers["content-type"].startswith("text/html")
-    docs = shared_client.get("/docs")
+    docs = keyed.get("/docs")
     assert docs.status_code == 200
     for html in (page.text, docs.text):
         assert not re.search(r"(src|href)=[\"']?(https?:)?//", html), html
         for asset in re.findall(r"(?:src|href)=\"(/static/[^\"]+)\"", html):
-            assert shared_client.get(asset).status_code == 200, asset
+            assert keyed.get(asset).status_code == 200, asset
     assert "/static/swagger-ui/swagger-ui-bundle.js" in docs.text
     assert "/static/viewer/viewer.js" in page.text
-    assert shared_client.get("/redoc").status_code == 404  # not offered (see service/rest/api_docs.py)
-    spec = shared_client.get("/openapi.json").json()
+    # ReDoc is not offered (see service/rest/api_docs.py).
+    assert keyed.get("/redoc", headers=_auth("admin")).status_code == 404
+    spec = keyed.get("/openapi.json").json()
     assert {"/v1/maps/{map_id}/trajectory", "/v1/maps/{map_id}/cloud"} <= set(spec["paths"])
     cloud_200 = spec["paths"]["/v1/maps/{map_id}/cloud"]["get"]["responses"]["200"]
     assert set(cloud_200["content"]) == {"application/octet-stream"}
