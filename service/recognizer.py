@@ -242,6 +242,7 @@ class Recognizer:
         store = MapStore(settings.store, options=OpenOptions(verify=settings.verify))  # type: ignore[arg-type]
         pose_step = pose_step_for(runtime, settings)
         recognizer = cls(runtime, store, RecognizerConfig.from_settings(settings), metrics, pose_step)
+        log.info("values in force: %s", recognizer.in_force())
         for name in store.list_maps():
             try:
                 recognizer._map(name)
@@ -782,9 +783,44 @@ class Recognizer:
 
     # health --------------------------------------------------------------------------------------
     def check_ready(self) -> dict[str, object]:
-        """What /readyz reports: the model fingerprint and the open maps. Raises Unavailable if closed."""
+        """What /readyz reports: the model fingerprint, the values in force and the open maps. Raises
+        Unavailable if closed."""
         with self._lock:
             names = sorted(self._maps)
         if self._closed:
             raise Unavailable("the service is shutting down")
-        return {"model_fingerprint": self.fingerprint, "maps": names}
+        return {"model_fingerprint": self.fingerprint, "in_force": self.in_force(), "maps": names}
+
+    def in_force(self) -> dict[str, object]:
+        """The ranking and pose values this recognizer answers with and where each came from: the model
+        folder ("model", with what it was chosen or calibrated on), a setting ("settings"), or the
+        uncalibrated defaults of a folder without localization.json ("defaults")."""
+        loc, step, ranking = self.runtime.localization, self.pose_step, self.runtime.ranking
+        own = "model" if loc.calibrated else "defaults"
+
+        def value(v: object, model_value: object) -> dict[str, object]:
+            return {"value": v, "source": own if v == model_value else "settings"}
+
+        chosen = self.runtime.ranking_provenance or {}
+        return {
+            "model_dir": str(self.runtime.root),
+            "ranking": {
+                "mode": ranking.mode,
+                "global_weight": ranking.global_weight if ranking.mode == "fused" else None,
+                "source": "model",
+                "chosen_on": sorted(chosen.get("scenes", {})),
+                "date": chosen.get("date"),
+            },
+            "pose": {
+                "keypoint_verification": self.config.keypoints,
+                "keypoint_min_inliers": value(
+                    step.keypoint_decision.min_inliers, loc.keypoint_decision.min_inliers
+                ),
+                "keypoint_min_fitness": value(
+                    step.keypoint_decision.min_fitness, loc.keypoint_decision.min_fitness
+                ),
+                "verify_candidates": value(step.verification.candidates, loc.verification.candidates),
+                "calibrated_on": sorted(loc.calibration.get("scenes", {})),
+                "date": loc.calibration.get("date"),
+            },
+        }

@@ -139,6 +139,12 @@ class ModelRuntime:
         return other
 
     @property
+    def ranking_provenance(self) -> dict[str, Any] | None:
+        """What the ranking was chosen on (scenes, figures, date, command), when the folder says."""
+        prov = self._files.reranker.sidecar.get("ranking_provenance")
+        return copy.deepcopy(prov) if isinstance(prov, dict) else None
+
+    @property
     def localization(self) -> LocalizationConfig:
         """The model folder's localization operating point (localization.json; defaults without one)."""
         return self._localization
