@@ -226,6 +226,7 @@ def test_real_tum_frame(shared_data: Path) -> None:
     assert np.array_equal(preprocess_frame(frame).points, ni.points)
 
 
+@pytest.mark.slow
 def test_served_tables_are_prefixes_on_real_frames(shared_data: Path) -> None:
     # The served cpu model reads narrowed kNN tables; on real sensor frames they must be exactly the
     # first columns of the tables it was trained on.

@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 from index_checks import check_view
 from index_ops import op, state_after
 from index_synth import TINY, make_record
@@ -30,6 +31,7 @@ def _apply(m: Map, i: int) -> int:
     return m.delete_frames([fid for fid, _ in frames], tag=f"op-{i}")
 
 
+@pytest.mark.slow
 def test_reader_threads_never_see_a_torn_version(store: MapStore) -> None:
     store.create_map("c", TINY)
     m = store.open_map("c")

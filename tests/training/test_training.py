@@ -92,6 +92,7 @@ def test_training_lowers_the_loss_and_lifts_recall_above_chance(table: FrameTabl
     assert read_checkpoint(result.best).config == VARIANT
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("recipe", ["joint", "two_stage"])
 def test_resume_continues_exactly_like_the_uninterrupted_run(
     table: FrameTable, tmp_path: Path, recipe: str

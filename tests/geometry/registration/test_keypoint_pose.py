@@ -83,6 +83,7 @@ def _within(pose: np.ndarray, truth: np.ndarray, metres: float, degrees: float) 
     return t_err <= metres and r_err <= degrees
 
 
+@pytest.mark.slow
 @pytest.mark.data
 def test_the_right_candidate_among_decoys_gives_the_ground_truth_pose(scene: dict) -> None:
     query, right, decoys = scene["query"], scene["right"], scene["decoys"]
