@@ -30,7 +30,7 @@ import lance
 from index.checksums import FileSum, hash_file
 from index.config import MapConfig, OpenOptions
 from index.durability import fsync_dir, parallel_io
-from index.errors import MapExists, MapNotFound
+from index.errors import CorruptMapError, MapExists, MapNotFound
 from index.locks import LockGone, exclusive_lock
 from index.manifest import MANIFEST_NAME, Manifest, VersionEntry, load_manifest, save_manifest
 from index.map import CACHE_DIR, WRITER_LOCK, Map
@@ -182,7 +182,14 @@ class MapStore:
 
         Raises `MapNotFound`, or `CorruptMapError` when a file it needs fails verification.
         """
-        return Map(self._map_dir(name), name, options or self.options)
+        folder = self._map_dir(name)
+        try:
+            return Map(folder, name, options or self.options)
+        except CorruptMapError:
+            # A delete that lands mid-open leaves the open reading files that are gone: not corruption.
+            if not (folder / MANIFEST_NAME).exists():
+                raise MapNotFound(name, "deleted while it was being opened") from None
+            raise
 
     def delete_map(self, name: str) -> None:
         """Delete a map and all its versions. Waits for a commit in progress; raises `MapNotFound`.

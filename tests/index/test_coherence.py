@@ -69,3 +69,23 @@ def test_close_waits_for_the_commit_in_progress(tiny_map: Map, store: MapStore) 
     check_view(reopened.snapshot(), {f"f{i}": 0 for i in range(20)} | {"late": 0})
     assert reopened.open_report.index_source == "cache"  # close wrote the cache, after the commit
     reopened.close()
+
+
+def test_an_open_racing_a_delete_says_not_found(store: MapStore, monkeypatch: pytest.MonkeyPatch) -> None:
+    # The delete lands between the open's manifest read and its dataset open: the map is gone, not
+    # corrupt (the service would otherwise answer 503 "corrupt" to a read racing a DELETE).
+    import index.map as map_module
+
+    store.create_map("racy", TINY)
+    read_manifest = map_module.load_manifest
+
+    def manifest_then_delete(map_dir, name):
+        manifest = read_manifest(map_dir, name)
+        monkeypatch.setattr(map_module, "load_manifest", read_manifest)
+        store.delete_map(name)
+        return manifest
+
+    monkeypatch.setattr(map_module, "load_manifest", manifest_then_delete)
+    with pytest.raises(MapNotFound):
+        store.open_map("racy")
+    assert not (store.root / "racy").exists()
