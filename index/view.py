@@ -345,7 +345,7 @@ class MapView:
         "full" (the default) or "background" the data files themselves are hashed.
         """
         self._guard()
-        with lance_errors(self.name, "scan poses"):
+        with view_reads(self._ctx, self.dataset, "scan poses"):
             table = self.dataset.to_table(columns=["key", "timestamp", "pose"])
         if not np.array_equal(table.column("key").to_numpy(), self.rows.keys):
             raise CorruptMapError(self.name, "pose scan disagrees with the id mapping", "records.lance")

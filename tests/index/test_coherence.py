@@ -89,3 +89,11 @@ def test_an_open_racing_a_delete_says_not_found(store: MapStore, monkeypatch: py
     with pytest.raises(MapNotFound):
         store.open_map("racy")
     assert not (store.root / "racy").exists()
+
+
+def test_all_poses_of_a_map_deleted_elsewhere_says_not_found(tiny_map: Map, store: MapStore) -> None:
+    view = tiny_map.snapshot()
+    assert len(view.all_poses().frame_ids) == 20
+    store.delete_map("tiny")
+    with pytest.raises(MapNotFound, match="deleted"):
+        view.all_poses()
