@@ -30,7 +30,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from model.rerankers import RerankerConfig, build_reranker  # noqa: E402
 from model.rerankers.cscc import CSCC  # noqa: E402
-from model.rerankers.cscc_fast import fast_features  # noqa: E402
 
 
 def medians(fn: Callable[[], object], repeats: int) -> tuple[float, float]:
@@ -68,7 +67,7 @@ def main() -> None:
     def score(impl: str) -> Callable[[], torch.Tensor]:
         if impl == "naive":
             return lambda: torch.sigmoid(cscc.l_f(cscc.naive_features(query, candidates)))
-        return lambda: torch.sigmoid(cscc.l_f(fast_features(cscc, query, candidates, impl)))  # type: ignore[arg-type]
+        return lambda: torch.sigmoid(cscc.l_f(cscc.fast_features(query, candidates, impl)))  # type: ignore[arg-type]
 
     print(
         f"CSCC score, 1 query x N={args.candidates} candidates, paper size, torch {torch.__version__}, "

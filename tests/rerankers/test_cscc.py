@@ -9,7 +9,6 @@ import torch
 
 from model.rerankers import RerankerConfig
 from model.rerankers.cscc import CSCC
-from model.rerankers.cscc_fast import fast_features
 
 FIRST_LAYERS = ("split", "pairs")
 
@@ -33,7 +32,7 @@ def test_fast_equals_naive_paper_size(rr, masked_pairs: str, train: bool, n: int
     with torch.no_grad():
         naive = cscc.naive_features(q, c)
         for first_layer in FIRST_LAYERS:
-            assert_features_close(fast_features(cscc, q, c, first_layer), naive, rtol=1e-5)
+            assert_features_close(cscc.fast_features(q, c, first_layer), naive, rtol=1e-5)
 
 
 @pytest.mark.parametrize("masked_pairs", ["lc_zero", "excluded"])
@@ -45,7 +44,7 @@ def test_fast_equals_naive_float64(rr, masked_pairs: str, n: int) -> None:
     q, c = q.double(), c.double()
     naive = cscc.naive_features(q, c)
     for first_layer in FIRST_LAYERS:
-        assert_features_close(fast_features(cscc, q, c, first_layer), naive, rtol=1e-12)
+        assert_features_close(cscc.fast_features(q, c, first_layer), naive, rtol=1e-12)
 
 
 def test_scores_equal_at_init_scale_with_biases(rr) -> None:
@@ -85,7 +84,7 @@ def test_negative_alpha(rr) -> None:
         cscc.beta.fill_(0.4)
     q, c = rr.centres(cfg, 1, 4, seed=2)
     q, c = q.double(), c.double()
-    assert_features_close(fast_features(cscc, q, c), cscc.naive_features(q, c), rtol=1e-12)
+    assert_features_close(cscc.fast_features(q, c), cscc.naive_features(q, c), rtol=1e-12)
 
 
 def test_top_k_keeps_exactly_max_matches_largest(rr) -> None:

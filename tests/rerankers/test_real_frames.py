@@ -16,7 +16,6 @@ import torch.nn.functional as F
 
 from model.rerankers import RerankerConfig, build_reranker
 from model.rerankers.cscc import CSCC
-from model.rerankers.cscc_fast import fast_features
 
 SEQUENCE = "tum/rgbd_dataset_freiburg1_xyz_first10"
 FRAMES = (0, 4, 9)
@@ -53,7 +52,7 @@ def test_fast_equals_naive_on_real_frames(rr, real_inputs, masked_pairs: str) ->
         naive = cscc.naive_features(query, candidates)
         scale = naive.abs().max()
         for first_layer in ("split", "pairs"):
-            err = (fast_features(cscc, query, candidates, first_layer) - naive).abs().max()
+            err = (cscc.fast_features(query, candidates, first_layer) - naive).abs().max()
             assert err <= 1e-5 * scale, (first_layer, err.item(), scale.item())
 
 
@@ -68,7 +67,7 @@ def test_fast_equals_naive_on_real_frames_float64(rr, real_inputs) -> None:
         centres = reranker.frame_features(tap.double(), nbrs)
         query, candidates = centres[:1], centres[1:].unsqueeze(0)
         naive = cscc.naive_features(query, candidates)
-        err = (fast_features(cscc, query, candidates) - naive).abs().max()
+        err = (cscc.fast_features(query, candidates) - naive).abs().max()
     assert err <= 1e-12 * naive.abs().max()
 
 
