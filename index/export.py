@@ -19,8 +19,10 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import struct
 import time
+import uuid
 from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, BinaryIO
@@ -29,12 +31,15 @@ import lance
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from index.checksums import FileSum, hash_file
 from index.config import MapConfig
-from index.durability import atomic_file
+from index.durability import atomic_file, fsync_dir, parallel_io
 from index.errors import CorruptExportError, CorruptMapError
-from index.manifest import Manifest
+from index.index_cache import CACHE_DIR
+from index.locks import WRITER_LOCK
+from index.manifest import Manifest, VersionEntry, save_manifest
 from index.schema import arrow_schema, bad_rows, digest_groups
-from index.verify import RECORDS_DIR
+from index.verify import RECORDS_DIR, lance_manifest_paths, list_files
 
 if TYPE_CHECKING:
     from index.view import MapView
@@ -143,9 +148,51 @@ def _read_header(f: BinaryIO, name: str, path: Path) -> tuple[dict, int]:
     return header, len(MAGIC) + 8 + head_len
 
 
+def seal_map_folder(
+    folder: Path, manifest_fields: dict, config: MapConfig, op: str, tag: str | None
+) -> Manifest:
+    """Checksum and fsync a freshly written records dataset in `folder` and write its first manifest.
+
+    `manifest_fields` gives `name` and `next_key`; used by `create_map` and by imports.
+    """
+    records_dir = folder / RECORDS_DIR
+    dataset = lance.dataset(str(records_dir))
+    files = sorted(list_files(records_dir))
+    sums: dict[str, FileSum] = dict(
+        zip(files, parallel_io(lambda rel: hash_file(records_dir / rel, fsync=True), files), strict=True)
+    )
+    parallel_io(fsync_dir, sorted({records_dir / os.path.dirname(rel) for rel in files} | {records_dir}))
+    lance_manifests = [p for p in files if p in lance_manifest_paths(int(dataset.version))]
+    if len(lance_manifests) != 1:
+        raise RuntimeError(f"no Lance manifest for version {dataset.version} of the new dataset")
+    now = time.time()
+    entry = VersionEntry(
+        version=int(dataset.version),
+        op=op,
+        committed_at=now,
+        frame_count=int(dataset.count_rows()),
+        lance_manifest=lance_manifests[0],
+        tag=tag,
+    )
+    manifest = Manifest(
+        name=manifest_fields["name"],
+        uuid=uuid.uuid4().hex,
+        created_at=now,
+        config=config,
+        head=entry.version,
+        next_key=int(manifest_fields["next_key"]),
+        versions=(entry,),
+        files=sums,
+    )
+    (folder / CACHE_DIR).mkdir(exist_ok=True)
+    (folder / WRITER_LOCK).touch()
+    save_manifest(folder, manifest)
+    fsync_dir(folder)
+    return manifest
+
+
 def build_from_export(path: Path, folder: Path, name: str) -> Manifest:
     """Write map `name` into the empty staging `folder` from the export at `path`; returns its manifest."""
-    from index.store import seal_map_folder
 
     body_len = _verify_digest(path, name)
     with open(path, "rb") as f:

@@ -17,6 +17,9 @@ from pathlib import Path
 
 from index.errors import MapBusy
 
+#: A map folder's cross-process writer lock file (one writer per map; index/map.py).
+WRITER_LOCK = "writer.lock"
+
 _POLL_S = 0.005
 
 

@@ -55,9 +55,9 @@ from index.history import (
     remove_unkept,
     tracked_paths,
 )
-from index.index_cache import prune_caches, write_cache
+from index.index_cache import CACHE_DIR, prune_caches, write_cache
 from index.lance_errors import lance_errors
-from index.locks import LockGone, exclusive_lock
+from index.locks import WRITER_LOCK, LockGone, exclusive_lock
 from index.manifest import MANIFEST_NAME, Manifest, VersionEntry, load_manifest, save_manifest
 from index.names import validate_frame_id
 from index.records import FrameRecord, Keypoints, normalize_batch
@@ -84,9 +84,6 @@ from index.view import (
 )
 
 log = logging.getLogger(__name__)
-
-WRITER_LOCK = "writer.lock"
-CACHE_DIR = "index"
 
 
 class _NothingMerged(Exception):

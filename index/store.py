@@ -19,24 +19,22 @@ import contextlib
 import os
 import secrets
 import shutil
-import time
-import uuid
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import lance
 
-from index.checksums import FileSum, hash_file
 from index.config import MapConfig, OpenOptions
-from index.durability import fsync_dir, parallel_io
+from index.durability import fsync_dir
 from index.errors import CorruptMapError, MapExists, MapNotFound
-from index.locks import LockGone, exclusive_lock
-from index.manifest import MANIFEST_NAME, Manifest, VersionEntry, load_manifest, save_manifest
-from index.map import CACHE_DIR, WRITER_LOCK, Map
+from index.export import build_from_export, seal_map_folder
+from index.locks import WRITER_LOCK, LockGone, exclusive_lock
+from index.manifest import MANIFEST_NAME, load_manifest
+from index.map import Map
 from index.names import MAP_NAME_PATTERN, validate_map_name
 from index.schema import arrow_schema
-from index.verify import RECORDS_DIR, lance_manifest_paths, list_files
+from index.verify import RECORDS_DIR
 
 STORE_LOCK = ".store.lock"
 STAGING = ".staging"
@@ -65,49 +63,6 @@ def _tree_size(path: Path) -> int:
                 st = os.stat(os.path.join(root, name))
                 total += min(st.st_size, st.st_blocks * 512) if st.st_blocks else st.st_size
     return total
-
-
-def seal_map_folder(
-    folder: Path, manifest_fields: dict, config: MapConfig, op: str, tag: str | None
-) -> Manifest:
-    """Checksum and fsync a freshly written records dataset in `folder` and write its first manifest.
-
-    `manifest_fields` gives `name` and `next_key`; used by `create_map` and by imports.
-    """
-    records_dir = folder / RECORDS_DIR
-    dataset = lance.dataset(str(records_dir))
-    files = sorted(list_files(records_dir))
-    sums: dict[str, FileSum] = dict(
-        zip(files, parallel_io(lambda rel: hash_file(records_dir / rel, fsync=True), files), strict=True)
-    )
-    parallel_io(fsync_dir, sorted({records_dir / os.path.dirname(rel) for rel in files} | {records_dir}))
-    lance_manifests = [p for p in files if p in lance_manifest_paths(int(dataset.version))]
-    if len(lance_manifests) != 1:
-        raise RuntimeError(f"no Lance manifest for version {dataset.version} of the new dataset")
-    now = time.time()
-    entry = VersionEntry(
-        version=int(dataset.version),
-        op=op,
-        committed_at=now,
-        frame_count=int(dataset.count_rows()),
-        lance_manifest=lance_manifests[0],
-        tag=tag,
-    )
-    manifest = Manifest(
-        name=manifest_fields["name"],
-        uuid=uuid.uuid4().hex,
-        created_at=now,
-        config=config,
-        head=entry.version,
-        next_key=int(manifest_fields["next_key"]),
-        versions=(entry,),
-        files=sums,
-    )
-    (folder / CACHE_DIR).mkdir(exist_ok=True)
-    (folder / WRITER_LOCK).touch()
-    save_manifest(folder, manifest)
-    fsync_dir(folder)
-    return manifest
 
 
 class MapStore:
@@ -216,7 +171,6 @@ class MapStore:
 
         Raises `CorruptExportError`, `MapExists`, `InvalidMapName`.
         """
-        from index.export import build_from_export
 
         validate_map_name(name)
         if (self.root / name).exists():
