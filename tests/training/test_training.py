@@ -118,6 +118,7 @@ def test_resume_continues_exactly_like_the_uninterrupted_run(
         torch.testing.assert_close(a[key], b[key], rtol=0, atol=0, msg=key)
 
 
+@pytest.mark.slow
 def test_frozen_batchnorm_keeps_the_statistics_and_still_learns(table: FrameTable, tmp_path: Path) -> None:
     from model.training.batch_norm import batch_norms
 
