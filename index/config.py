@@ -199,7 +199,8 @@ class OpenOptions:
     # Serve `fetch_centres` from the centres slab (`index.centres_cache`): ~0.1 ms + digest checks for
     # 20 frames instead of a ~3 ms Lance take, for ~52 KB per frame more on disk at CSCPR's shapes.
     centres_slab: bool = True
-    # Seconds to wait for the map's writer lock before raising `MapBusy`.
+    # Seconds a writer waits for the map's write lock (this process's mutex and the file lock of
+    # writers elsewhere, together) before raising `MapBusy`.
     lock_timeout_s: float = 30.0
     # What history compaction keeps, and how often the writer runs it.
     history: HistoryPolicy = field(default_factory=HistoryPolicy)

@@ -40,6 +40,7 @@ from index.durability import fsync_dir, parallel_io, remove_stale_tmp
 from index.errors import (
     CorruptMapError,
     FrameNotFound,
+    MapBusy,
     MapClosed,
     MapNotFound,
     StoreError,
@@ -541,12 +542,18 @@ class Map:
         self._check_open()
         if self._ctx.verifier is not None:  # never build on a map that failed verification
             self._ctx.verifier.check()
-        with self._write_mutex:
+        # One timeout for this process's mutex and the file lock together: writers queued behind a slow
+        # commit of one map must not hold every worker thread of the process (and so every map).
+        timeout_s = self._options.lock_timeout_s
+        deadline = time.monotonic() + timeout_s
+        if not self._write_mutex.acquire(timeout=timeout_s):
+            raise MapBusy(self.name, timeout_s)
+        try:
             self._check_open()  # closed while this writer waited for the mutex
             try:
                 with exclusive_lock(
                     self._dir / WRITER_LOCK,
-                    timeout_s=self._options.lock_timeout_s,
+                    timeout_s=max(0.0, deadline - time.monotonic()),
                     name=self.name,
                     create=False,
                 ):
@@ -559,6 +566,8 @@ class Map:
                         self._maybe_compact_history()
             except LockGone as exc:
                 raise MapNotFound(self.name, "deleted while open") from exc
+        finally:
+            self._write_mutex.release()
 
     def _maybe_compact_history(self) -> None:
         """The scheduled compaction (caller holds the locks). The batch before it is already durable,

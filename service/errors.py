@@ -90,3 +90,11 @@ class Unavailable(ServiceError):
     http_status = 503
     grpc_code = "UNAVAILABLE"
     title = "Service unavailable"
+
+
+class MapBusy(ServiceError):
+    """Another writer held the map's write lock longer than the server waits; retry later."""
+
+    http_status = 409
+    grpc_code = "ABORTED"
+    title = "Map busy"

@@ -37,7 +37,7 @@ from index import Intrinsics as RecordIntrinsics
 from index.records import normalize_record
 from index.view import Centres, Geometry
 from model.geometry.errors import GeometryError, TooLittleGeometryError
-from model.geometry.frame import RGBDFrame
+from model.geometry.frame import Intrinsics, RGBDFrame
 from model.geometry.preprocess import NetworkInput, preprocess_frame, preprocess_points
 from model.geometry.registration import RejectionConfig
 from model.geometry.registration.keypoint_pose import KeypointCandidate
@@ -65,6 +65,18 @@ from service.settings import Settings
 from service.store_errors import service_error
 
 log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class _FrameHeader:
+    """What ingest keeps of a decoded frame for its record besides the network input."""
+
+    frame_id: str
+    pose: np.ndarray
+    intrinsics: Intrinsics
+    width: int
+    height: int
+    timestamp: float | None
 
 
 @dataclass(frozen=True)
@@ -239,7 +251,10 @@ class Recognizer:
                 "a folder written by `placerec export`"
             )
         runtime = ModelRuntime.from_dir(model_dir, RuntimeConfig(intra_op_threads=settings.intra_op_threads))
-        store = MapStore(settings.store, options=OpenOptions(verify=settings.verify))  # type: ignore[arg-type]
+        store = MapStore(
+            settings.store,
+            options=OpenOptions(verify=settings.verify, lock_timeout_s=settings.map_lock_timeout_s),  # type: ignore[arg-type]
+        )
         pose_step = pose_step_for(runtime, settings)
         recognizer = cls(runtime, store, RecognizerConfig.from_settings(settings), metrics, pose_step)
         log.info("values in force: %s", recognizer.in_force())
@@ -455,29 +470,35 @@ class Recognizer:
         except GeometryError as exc:
             raise InvalidInput(f"color: {exc}", "color") from exc
 
-    def _record(
-        self,
-        decoded: RGBDFrame | DecodedPoints,
-        net: NetworkInput,
-        emb: Embedding,
-        keypoints: FrameKeypoints | None = None,
-    ) -> FrameRecord:
+    @staticmethod
+    def _header(decoded: RGBDFrame | DecodedPoints) -> _FrameHeader:
         if isinstance(decoded, DecodedPoints):
             width, height = decoded.image_size
         else:
             height, width = decoded.shape
-        k = decoded.intrinsics
         assert decoded.pose is not None  # decode_frame(need_pose=True) guarantees it
+        return _FrameHeader(
+            decoded.frame_id, decoded.pose, decoded.intrinsics, int(width), int(height), decoded.timestamp
+        )
+
+    def _record(
+        self,
+        header: _FrameHeader,
+        net: NetworkInput,
+        emb: Embedding,
+        keypoints: FrameKeypoints | None = None,
+    ) -> FrameRecord:
+        k = header.intrinsics
         return FrameRecord(
-            frame_id=decoded.frame_id,
-            pose=decoded.pose,
-            intrinsics=RecordIntrinsics(k.fx, k.fy, k.cx, k.cy, int(width), int(height)),
+            frame_id=header.frame_id,
+            pose=header.pose,
+            intrinsics=RecordIntrinsics(k.fx, k.fy, k.cx, k.cy, header.width, header.height),
             model_fingerprint=self.fingerprint,
             descriptor=emb.descriptor,
             centres=emb.centres,
             centre_xyz=emb.centre_xyz,
             points=net.points,
-            timestamp=decoded.timestamp,
+            timestamp=header.timestamp,
             keypoints=None if keypoints is None else Keypoints(keypoints.xyz, keypoints.descriptors),
         )
 
@@ -514,7 +535,7 @@ class Recognizer:
         m = self._serving_map(map_id)
         watch = _Stopwatch(check)
         outcomes: list[IngestOutcome | None] = [None] * len(frames)
-        pending: list[tuple[int, RGBDFrame | DecodedPoints, NetworkInput, FrameKeypoints | None]] = []
+        pending: list[tuple[int, _FrameHeader, NetworkInput, FrameKeypoints | None]] = []
         seen: set[str] = set()
         # Maps created before keypoints existed store none (their schema has no place for them).
         with_keypoints = m.config.keypoint_bytes > 0
@@ -536,21 +557,24 @@ class Recognizer:
             except _FRAME_ERRORS as exc:
                 outcomes[i] = IngestOutcome(frame.frame_id, False, exc.message, exc.field)
                 continue
-            pending.append((i, decoded, net, keypoints))
+            # Only the header is kept: the full-resolution images (or cloud) are freed before the next
+            # frame is decoded, so a request's peak memory is one decoded frame, not all of them.
+            pending.append((i, self._header(decoded), net, keypoints))
+            del decoded
         with watch.stage("embed"):
             embeddings = self._embed_many([net for _, _, net, _ in pending])
         records: list[FrameRecord] = []
         slots: list[int] = []
-        for (i, decoded, net, keypoints), emb in zip(pending, embeddings, strict=True):
+        for (i, header, net, keypoints), emb in zip(pending, embeddings, strict=True):
             try:
                 if isinstance(emb, ServiceError):
                     raise emb
                 try:
-                    record = normalize_record(self._record(decoded, net, emb, keypoints), m.config, m.name)
+                    record = normalize_record(self._record(header, net, emb, keypoints), m.config, m.name)
                 except StoreError as exc:
                     raise service_error(exc) from exc
             except _FRAME_ERRORS as exc:
-                outcomes[i] = IngestOutcome(decoded.frame_id, False, exc.message, exc.field)
+                outcomes[i] = IngestOutcome(header.frame_id, False, exc.message, exc.field)
                 continue
             records.append(record)
             slots.append(i)

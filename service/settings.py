@@ -114,6 +114,36 @@ class Settings(BaseSettings):
     pose_max_rmse: float | None = Field(
         None, description="Largest ICP point-to-plane rmse of the centre pose, metres (None: the model's)."
     )
+    # Admission control (service.admission, docs/operations.md "Under overload"). Each transport has its
+    # own queue of `work_queue_limit` calls running or waiting for the `worker_threads`; beyond it a
+    # request is answered at once (REST 503 + Retry-After, gRPC RESOURCE_EXHAUSTED).
+    work_queue_limit: int = Field(
+        16, ge=1, description="Recognizer calls per transport running or queued; more are refused."
+    )
+    retry_after_s: int = Field(1, ge=0, description="Retry-After of a 503 when the work queue is full, s.")
+    work_deadline_s: float = Field(
+        30.0,
+        gt=0,
+        description="Server-side deadline of localize and ingest (gRPC: when the client sets none).",
+    )
+    http_limit_concurrency: int = Field(
+        256,
+        ge=1,
+        description="Most HTTP connections and requests at once (uvicorn limit_concurrency); more get 503.",
+    )
+    grpc_max_concurrent_rpcs: int = Field(
+        256, ge=1, description="Most gRPC calls at once (streams included); more get RESOURCE_EXHAUSTED."
+    )
+    grpc_max_streams_per_connection: int = Field(
+        64,
+        ge=1,
+        description="Most concurrent gRPC streams on one connection (HTTP/2 max_concurrent_streams).",
+    )
+    map_lock_timeout_s: float = Field(
+        5.0,
+        gt=0,
+        description="Longest wait of a writer for a map's write lock; then 409 / ABORTED 'map busy'.",
+    )
     refresh_interval_s: float = Field(
         2.0, ge=0, description="Seconds between checks for other processes' commits to open maps (0: off)."
     )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import index
 from index import (
     CorruptExportError,
     CorruptMapError,
@@ -9,7 +10,6 @@ from index import (
     InvalidMapName,
     InvalidRecord,
     KeypointsUnavailable,
-    MapBusy,
     MapClosed,
     MapExists,
     MapNotFound,
@@ -21,6 +21,7 @@ from service.errors import (
     AlreadyExists,
     FailedPrecondition,
     InvalidInput,
+    MapBusy,
     NotFound,
     ServiceError,
     Unavailable,
@@ -51,6 +52,6 @@ def service_error(exc: StoreError) -> ServiceError:
     if isinstance(exc, CorruptMapError):
         # Never served: the operator must restore or re-import the map.
         return Unavailable(message, "map_id")
-    if isinstance(exc, MapBusy):
-        return Unavailable(message, "map_id")
+    if isinstance(exc, index.MapBusy):
+        return MapBusy(message, "map_id")
     return Unavailable(message)

@@ -79,6 +79,8 @@ async def run_servers(settings) -> None:  # settings: Settings
             lifespan="on",
             timeout_graceful_shutdown=10,
             h11_max_incomplete_event_size=64 * 1024,
+            # The last bound under overload (the work queue refuses first): past it uvicorn answers 503.
+            limit_concurrency=settings.http_limit_concurrency,
         )
         server = uvicorn.Server(config)
         if settings.enable_grpc:

@@ -17,6 +17,11 @@ server accepts messages up to ``settings.max_body_bytes`` (the same limit as a R
 default); a larger message is refused by gRPC with RESOURCE_EXHAUSTED before it is parsed. Clients
 must raise their own send limit to match (``grpc.max_send_message_length``; `channel_options` below).
 
+Admission control (service.admission): at most ``settings.work_queue_limit`` recognizer calls run or wait
+for the worker threads (more answer RESOURCE_EXHAUSTED at once), at most ``grpc_max_concurrent_rpcs``
+calls are open at once (grpc refuses more with RESOURCE_EXHAUSTED) and at most
+``grpc_max_streams_per_connection`` streams per connection; health checks never reach the queue.
+
 SO_REUSEPORT is switched off so that a second server on a busy port fails to start instead of
 silently sharing the port.
 """
@@ -33,6 +38,7 @@ from grpc_reflection.v1alpha import reflection
 
 from proto.placerec.v1 import placerec_pb2 as pb
 from proto.placerec.v1 import placerec_pb2_grpc as pb_grpc
+from service.admission import WorkQueue
 from service.auth import ApiKeys
 from service.grpc.credentials import AuthenticationInterceptor
 from service.grpc.servicer import PlaceRecognitionServicer
@@ -51,6 +57,7 @@ def server_options(settings: Settings) -> list[tuple[str, int]]:
         ("grpc.max_receive_message_length", settings.max_body_bytes),
         ("grpc.max_send_message_length", settings.max_body_bytes),
         ("grpc.so_reuseport", 0),
+        ("grpc.max_concurrent_streams", settings.grpc_max_streams_per_connection),
     ]
 
 
@@ -110,10 +117,22 @@ async def serve(
     metrics = metrics or recognizer.metrics
     # The key is checked from the metadata before any message of the call is parsed.
     interceptor = AuthenticationInterceptor(api_keys, metrics, f"/{SERVICE_NAME}/")
-    server = grpc.aio.server(options=server_options(settings), interceptors=[interceptor])
+    server = grpc.aio.server(
+        options=server_options(settings),
+        interceptors=[interceptor],
+        maximum_concurrent_rpcs=settings.grpc_max_concurrent_rpcs,
+    )
+    queue = WorkQueue(
+        executor, settings.work_queue_limit, retry_after_s=settings.retry_after_s, transport="gRPC"
+    )
     pb_grpc.add_PlaceRecognitionServicer_to_server(
         PlaceRecognitionServicer(
-            recognizer, executor, metrics, api_keys, stream_window=settings.worker_threads
+            recognizer,
+            queue,
+            metrics,
+            api_keys,
+            stream_window=settings.worker_threads,
+            work_deadline_s=settings.work_deadline_s,
         ),
         server,
     )

@@ -21,23 +21,22 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
-import functools
 import logging
 import time
 import uuid
 from collections.abc import AsyncIterator, Callable
-from concurrent.futures import Executor
 from typing import TYPE_CHECKING, Any, TypeVar
 
 import grpc
 
 from proto.placerec.v1 import placerec_pb2 as pb
 from proto.placerec.v1 import placerec_pb2_grpc as pb_grpc
+from service.admission import WorkQueue
 from service.auth import Access, ApiKeys
+from service.deadline import Deadline, DeadlineExceeded
 from service.errors import InvalidInput, ServiceError
 from service.grpc import result_messages as out
 from service.grpc.credentials import api_key_from_metadata
-from service.grpc.deadline import Deadline, DeadlineExceeded
 from service.grpc.frame_messages import frame_from_proto
 from service.grpc.status import error_trailers, status_code_of
 from service.metrics import ServiceMetrics
@@ -75,13 +74,15 @@ class PlaceRecognitionServicer(pb_grpc.PlaceRecognitionServicer):
     def __init__(
         self,
         recognizer: Recognizer,
-        executor: Executor,
+        queue: WorkQueue,
         metrics: ServiceMetrics,
         api_keys: ApiKeys,
         stream_window: int = 2,
+        work_deadline_s: float | None = None,
     ) -> None:
         self._recognizer = recognizer
-        self._executor = executor
+        self._queue = queue
+        self._work_deadline_s = work_deadline_s
         self._metrics = metrics
         self._keys = api_keys
         self._window = max(1, stream_window)
@@ -103,18 +104,17 @@ class PlaceRecognitionServicer(pb_grpc.PlaceRecognitionServicer):
         self._keys.authorize(call.key, map_id, access)
 
     async def _run(self, call: _Call, stage: str, fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
-        """``fn(*args, **kwargs)`` in the thread pool, within the call's deadline."""
+        """``fn(*args, **kwargs)`` through the gRPC work queue, within the call's deadline: refused with
+        RESOURCE_EXHAUSTED when the queue is full; work not yet started when the client cancels or the
+        deadline passes never runs (a running stage finishes on its own; the client is answered now)."""
         call.deadline.check(stage)
-        loop = asyncio.get_running_loop()
-        future = loop.run_in_executor(self._executor, functools.partial(fn, *args, **kwargs))
-        remaining = call.deadline.remaining()
-        if remaining is None:
-            return await future
-        try:
-            # shield: on timeout the thread finishes its stage on its own; the client is answered now.
-            return await asyncio.wait_for(asyncio.shield(future), timeout=max(0.0, remaining))
-        except asyncio.TimeoutError:
-            raise DeadlineExceeded(f"{stage} did not finish before the client's deadline", None) from None
+        deadline = call.deadline
+        if "check" in kwargs and deadline.at is None and self._work_deadline_s is not None:
+            # Localize and ingest (the calls that take a stage check) without a client deadline get the
+            # server's, per recognizer call: a stream may last longer than any one of its messages.
+            deadline = Deadline.after(self._work_deadline_s)
+            kwargs["check"] = deadline.check
+        return await self._queue.run(fn, *args, deadline=deadline, stage=stage, **kwargs)
 
     def _finish(self, call: _Call) -> None:
         seconds = time.perf_counter() - call.started

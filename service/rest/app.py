@@ -9,16 +9,18 @@ from __future__ import annotations
 
 import logging
 from collections.abc import AsyncIterator
-from concurrent.futures import Executor
+from concurrent.futures import Executor, ThreadPoolExecutor
 from contextlib import asynccontextmanager
 
 import anyio
 from fastapi import FastAPI
 
+from service.admission import WorkQueue
 from service.auth import ApiKeys
 from service.metrics import ServiceMetrics
 from service.recognizer import Recognizer
 from service.rest.access import AccessMiddleware
+from service.rest.admission import AdmissionMiddleware
 from service.rest.api_docs import STATIC_URL, static_files
 from service.rest.api_docs import router as docs_router
 from service.rest.authentication import AuthenticationMiddleware
@@ -51,16 +53,24 @@ def create_app(
     """The REST app over `recognizer` (or one it opens at start-up from `settings`).
 
     `executor` runs the recognizer's synchronous calls (pass the pool the gRPC server uses, so both
-    transports share `settings.worker_threads` threads); None uses anyio's threads, bounded likewise.
+    transports share `settings.worker_threads` threads); None creates a pool of that many threads. At
+    most `settings.work_queue_limit` REST calls run or wait for it (service.admission).
     """
     metrics = recognizer.metrics if recognizer is not None else ServiceMetrics()
+    own_executor = None
+    if executor is None:
+        own_executor = executor = ThreadPoolExecutor(
+            settings.worker_threads, thread_name_prefix="placerec-rest"
+        )
+    queue = WorkQueue(
+        executor, settings.work_queue_limit, retry_after_s=settings.retry_after_s, transport="REST"
+    )
     ctx = RestContext(
         settings=settings,
         keys=ApiKeys.of_settings(settings),
         metrics=metrics,
-        limiter=anyio.CapacityLimiter(settings.worker_threads),
+        queue=queue,
         recognizer=recognizer,
-        executor=executor,
     )
 
     @asynccontextmanager
@@ -77,6 +87,8 @@ def create_app(
         finally:
             if ctx.owns_recognizer and ctx.recognizer is not None:
                 await anyio.to_thread.run_sync(ctx.recognizer.close)
+            if own_executor is not None:
+                own_executor.shutdown(wait=False, cancel_futures=True)
 
     from importlib.metadata import version
 
@@ -102,7 +114,9 @@ def create_app(
     app.mount(STATIC_URL, static_files(), name="static")
     install_openapi_limits(app, settings)
     # Last added runs first: the access middleware sees (and ids) every response, the 401s and 413s
-    # included; the key is checked before the body limit starts reading the body.
+    # included; the key is checked before the body limit starts reading the body, and both before
+    # a full work queue refuses the request.
+    app.add_middleware(AdmissionMiddleware, queue_of=lambda: ctx.queue)
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
     app.add_middleware(AuthenticationMiddleware, keys=ctx.keys)
     app.add_middleware(AccessMiddleware, metrics=metrics)

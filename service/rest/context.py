@@ -1,21 +1,20 @@
-"""What every route needs, held on `app.state.ctx`: the recognizer (once loaded), keys, a thread limiter."""
+"""What every route needs, held on `app.state.ctx`: the recognizer (once loaded), keys, the work queue."""
 
 from __future__ import annotations
 
-import asyncio
-import contextvars
 from collections.abc import Callable
-from concurrent.futures import Executor
 from dataclasses import dataclass, field
 from typing import Annotated, Any, TypeVar
 
-import anyio
 from fastapi import Depends, Request
 
+from service.admission import WorkQueue
 from service.auth import Access, ApiKeys
+from service.deadline import Deadline
 from service.errors import Unavailable
 from service.metrics import ServiceMetrics
 from service.recognizer import Recognizer
+from service.rest.admission import client_gone
 from service.settings import Settings
 
 T = TypeVar("T")
@@ -28,11 +27,10 @@ class RestContext:
     settings: Settings
     keys: ApiKeys
     metrics: ServiceMetrics
-    limiter: anyio.CapacityLimiter
+    queue: WorkQueue
     recognizer: Recognizer | None = None
     owns_recognizer: bool = False
     startup_error: str | None = field(default=None)
-    executor: Executor | None = None
 
     def require_recognizer(self) -> Recognizer:
         """The recognizer, or Unavailable while it is still loading (or failed to load)."""
@@ -40,14 +38,20 @@ class RestContext:
             raise Unavailable(self.startup_error or "the service is starting: the model and maps are loading")
         return self.recognizer
 
-    async def call(self, fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
-        """Run a synchronous recognizer call on the worker threads: the `executor` shared with gRPC when
-        there is one, else anyio's threads bounded by `worker_threads`. The request id travels along."""
-        if self.executor is None:
-            return await anyio.to_thread.run_sync(lambda: fn(*args, **kwargs), limiter=self.limiter)
-        context = contextvars.copy_context()
-        loop = asyncio.get_running_loop()
-        return await loop.run_in_executor(self.executor, lambda: context.run(fn, *args, **kwargs))
+    async def call(self, fn: Callable[..., T], *args: Any) -> T:
+        """Run a synchronous recognizer call on the worker threads through the REST work queue: refused
+        with Overloaded (503) when the queue is full, cancelled before it starts when the client has
+        gone. The request id travels along."""
+        return await self.queue.run(fn, *args, gone=client_gone)
+
+    async def call_within(self, deadline: Deadline, stage: str, fn: Callable[..., T]) -> T:
+        """`call` for localize and ingest: answered DeadlineExceeded (504) once `deadline` passes (`fn`
+        passes `deadline.check` to the recognizer, which then stops at its next stage)."""
+        return await self.queue.run(fn, deadline=deadline, stage=stage, gone=client_gone)
+
+    def work_deadline(self) -> Deadline:
+        """The server's deadline for a localize or ingest request starting now."""
+        return Deadline.after(self.settings.work_deadline_s)
 
 
 def get_ctx(request: Request) -> RestContext:

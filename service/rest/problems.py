@@ -79,6 +79,9 @@ def problem_response(
 def service_problem(exc: ServiceError, instance: str | None = None, **extra: Any) -> JSONResponse:
     """The problem response of a service error."""
     headers = {"WWW-Authenticate": "Bearer"} if exc.http_status == 401 else None
+    retry_after = getattr(exc, "retry_after_s", None)  # service.admission.Overloaded
+    if retry_after is not None:
+        headers = {"Retry-After": str(retry_after)}
     return problem_response(
         exc.http_status,
         exc.message,

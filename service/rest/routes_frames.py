@@ -38,6 +38,7 @@ async def ingest_frames(map_id: str, body: IngestRequest, request: Request, ctx:
     limit = ctx.settings.max_frames_per_request
     if len(body.frames) > limit:
         raise TooLarge(f"{len(body.frames)} frames in one request, the limit is {limit}", "frames")
+    deadline = ctx.work_deadline()
 
     def run() -> IngestOut:
         # base64 decoding runs here, on a worker thread, so the event loop only parses JSON.
@@ -50,9 +51,9 @@ async def ingest_frames(map_id: str, body: IngestRequest, request: Request, ctx:
                 rejected[index] = FrameOutcomeOut(
                     index=index, frame_id=item.frame_id, stored=False, error=exc.message, field=exc.field
                 )
-        return ingest_out(recognizer.ingest(map_id, frames), rejected)
+        return ingest_out(recognizer.ingest(map_id, frames, check=deadline.check), rejected)
 
-    out = await ctx.call(run)
+    out = await ctx.call_within(deadline, "ingest", run)
     if out.stored == 0:
         errors = [o.model_dump() for o in out.frames]
         first = next((o for o in out.frames if not o.stored), None)

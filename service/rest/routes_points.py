@@ -103,7 +103,11 @@ async def ingest_points(
         points_rgb=rgb,
         image_size=(width, height) if width is not None and height is not None else None,
     )
-    out = ingest_out(await ctx.call(recognizer.ingest, map_id, [frame]), {})
+    deadline = ctx.work_deadline()
+    stored = await ctx.call_within(
+        deadline, "ingest", lambda: recognizer.ingest(map_id, [frame], check=deadline.check)
+    )
+    out = ingest_out(stored, {})
     if out.stored == 0:
         rejected = out.frames[0]
         return problem_response(
@@ -149,7 +153,18 @@ async def localize_points(
         points_rgb=rgb,
         image_size=(width, height) if width is not None and height is not None else None,
     )
-    result = await ctx.call(
-        recognizer.localize, map_id, frame, top_n=top_n, top_k=top_k, rerank=rerank, return_pose=return_pose
+    deadline = ctx.work_deadline()
+    result = await ctx.call_within(
+        deadline,
+        "localize",
+        lambda: recognizer.localize(
+            map_id,
+            frame,
+            top_n=top_n,
+            top_k=top_k,
+            rerank=rerank,
+            return_pose=return_pose,
+            check=deadline.check,
+        ),
     )
     return localize_out(result)
