@@ -224,11 +224,12 @@ def test_ingest_of_large_frames_keeps_one_decoded_frame_at_a_time(writers) -> No
             "intrinsics": {"fx": side, "fy": side, "cx": side / 2, "cy": side / 2},
             "pose": np.eye(4).reshape(-1).tolist(),
         }
-        for i in range(6)
+        for i in range(12)
     ]
     before = _rss_peak_kb(writers.process.pid)
     reply = httpx.post(writers.rest_url + "/v1/maps/m/frames", json={"frames": frames}, timeout=300)
-    assert reply.status_code == 200 and reply.json()["stored"] == 6, reply.text[:300]
+    assert reply.status_code == 200 and reply.json()["stored"] == 12, reply.text[:300]
     grown_mb = (_rss_peak_kb(writers.process.pid) - before) / 1024
-    # One decoded 4096^2 frame with its point cloud is ~0.3 GB; six of them kept to the commit ~1.4 GB.
-    assert grown_mb < 600, grown_mb
+    # Measured with every decoded frame kept to the commit: +336 MB here (the peak before includes an
+    # earlier 4096^2 query); one at a time, 6 such frames on a fresh server: +100 MB (kept: +250 MB).
+    assert grown_mb < 250, grown_mb
