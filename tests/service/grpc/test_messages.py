@@ -5,10 +5,10 @@ from __future__ import annotations
 import pytest
 
 from proto.placerec.v1 import placerec_pb2 as pb
+from service.deadline import DeadlineExceeded
 from service.errors import InvalidInput, NotFound, ServiceError, TooLarge, Unauthenticated
 from service.frames import FrameInput
 from service.grpc.credentials import api_key_from_metadata
-from service.deadline import DeadlineExceeded
 from service.grpc.frame_messages import frame_from_proto, frame_to_proto
 from service.grpc.status import status_code_of
 
