@@ -169,8 +169,16 @@ def test_grpc_refuses_work_past_the_queue_limit_and_applies_the_server_deadline(
 
 @pytest.fixture(scope="module")
 def writers(model_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[server_process.Server]:
-    """Two worker threads, a 3 s wait for a map's write lock."""
-    server = _start(tmp_path_factory.mktemp("writers"), model_dir, worker_threads=2, map_lock_timeout_s=3.0)
+    """Two worker threads, a 3 s wait for a map's write lock, at most 2 gRPC calls and 8 HTTP
+    connections and requests at once (the work queue, 16 calls, refuses nothing of the tests)."""
+    server = _start(
+        tmp_path_factory.mktemp("writers"),
+        model_dir,
+        worker_threads=2,
+        map_lock_timeout_s=3.0,
+        grpc_max_concurrent_rpcs=2,
+        http_limit_concurrency=8,
+    )
     try:
         yield server
     finally:
@@ -203,6 +211,29 @@ def test_writers_waiting_for_a_busy_map_give_up_with_409(writers) -> None:
             iter([pb.IngestFramesRequest(map_id="m")]), timeout=30
         )  # the lock is free again: an empty ingest answers the map
         assert ingest_ok.map_id == "m"
+
+
+@pytest.mark.slow
+def test_concurrent_rpcs_and_http_connections_are_bounded(writers) -> None:
+    _wait_idle(writers)
+    request = pb.LocalizeRequest(map_id="m", frame=_pb_frame(SLOW))
+    with connect(writers.grpc_addr) as client:
+
+        def call(_: int) -> str:
+            try:
+                client.stub.Localize(request, timeout=60)
+            except grpc.RpcError as error:
+                return error.code().name
+            return "OK"
+
+        with ThreadPoolExecutor(5) as pool:
+            codes = sorted(pool.map(call, range(5)))
+    assert codes.count("RESOURCE_EXHAUSTED") >= 3, codes  # at most 2 calls open at once
+    _wait_idle(writers)
+    with httpx.Client(base_url=writers.rest_url, timeout=60) as http, ThreadPoolExecutor(12) as pool:
+        replies = list(pool.map(lambda _: http.post("/v1/maps/m/localize", json=SLOW), range(12)))
+    codes = sorted(r.status_code for r in replies)
+    assert codes.count(503) >= 2 and set(codes) <= {200, 503}, codes  # at most 8 connections served
 
 
 def _rss_peak_kb(pid: int) -> int:
