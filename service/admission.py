@@ -59,11 +59,6 @@ class WorkQueue:
         self._lock = threading.Lock()  # slots are freed on worker threads
         self._pending = 0
 
-    @property
-    def pending(self) -> int:
-        """Calls running or queued now."""
-        return self._pending
-
     def full(self) -> bool:
         """True while a new call would be refused (a cheap early check before a body is read)."""
         return self._pending >= self._limit
