@@ -42,6 +42,12 @@ def _flat(side: int) -> dict:
     }
 
 
+def _flat_frames(count: int, side: int, prefix: str) -> list[dict]:
+    """Ingest bodies of `count` flat-wall frames of side x side pixels (ids prefix0, prefix1, ...)."""
+    pose = np.eye(4).reshape(-1).tolist()
+    return [{**_flat(side), "frame_id": f"{prefix}{i}", "pose": pose} for i in range(count)]
+
+
 SLOW = _flat(2048)  # 0.5-1 s of work for the test model on one core
 
 
@@ -103,11 +109,14 @@ def test_rest_refuses_work_past_the_queue_limit_and_healthz_answers(tight) -> No
     assert "limit" in refused.json()["detail"]
 
 
-def test_rest_localize_past_the_server_deadline_is_504(tight) -> None:
+def test_rest_ingest_past_the_server_deadline_is_504_and_stores_nothing(tight) -> None:
     _wait_idle(tight)
-    reply = httpx.post(tight.rest_url + "/v1/maps/m/localize", json=_flat(4096), timeout=60)  # ~2 s of work
+    frames = _flat_frames(8, 2048, "late")  # seconds of work, far past the 0.5 s deadline
+    reply = httpx.post(tight.rest_url + "/v1/maps/m/frames", json={"frames": frames}, timeout=120)
     assert reply.status_code == 504, reply.text[:300]
     assert reply.json()["title"] == "Deadline exceeded"
+    _wait_idle(tight)
+    assert httpx.get(tight.rest_url + "/v1/maps/m/frames/late0", timeout=30).status_code == 404
 
 
 def test_queued_work_of_a_client_that_left_never_runs(writers) -> None:
@@ -163,8 +172,12 @@ def test_grpc_refuses_work_past_the_queue_limit_and_applies_the_server_deadline(
         assert names.count("RESOURCE_EXHAUSTED") >= 4, names
         assert set(names) <= {"OK", "RESOURCE_EXHAUSTED", "DEADLINE_EXCEEDED"}, names
         _wait_idle(tight)
-        request = pb.LocalizeRequest(map_id="m", frame=_pb_frame(_flat(4096)))  # ~2 s of work
-        assert call() == grpc.StatusCode.DEADLINE_EXCEEDED
+        message = pb.IngestFramesRequest(
+            map_id="m", frames=[_pb_frame(f) for f in _flat_frames(8, 2048, "g")]
+        )
+        with pytest.raises(grpc.RpcError) as late:
+            client.stub.IngestFrames(iter([message]))  # seconds of work, no client deadline
+        assert late.value.code() == grpc.StatusCode.DEADLINE_EXCEEDED
 
 
 @pytest.fixture(scope="module")
@@ -245,18 +258,7 @@ def _rss_peak_kb(pid: int) -> int:
 
 @pytest.mark.slow
 def test_ingest_of_large_frames_keeps_one_decoded_frame_at_a_time(writers) -> None:
-    side = 4096
-    depth = png16(np.full((side, side), 2000, np.uint16))
-    frames = [
-        {
-            "frame_id": f"big{i}",
-            "depth": depth,
-            "depth_scale": 1000.0,
-            "intrinsics": {"fx": side, "fy": side, "cx": side / 2, "cy": side / 2},
-            "pose": np.eye(4).reshape(-1).tolist(),
-        }
-        for i in range(12)
-    ]
+    frames = _flat_frames(12, 4096, "big")
     before = _rss_peak_kb(writers.process.pid)
     reply = httpx.post(writers.rest_url + "/v1/maps/m/frames", json={"frames": frames}, timeout=300)
     assert reply.status_code == 200 and reply.json()["stored"] == 12, reply.text[:300]
