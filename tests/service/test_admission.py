@@ -121,10 +121,17 @@ def test_rest_ingest_past_the_server_deadline_is_504_and_stores_nothing(tight) -
 
 def test_queued_work_of_a_client_that_left_never_runs(writers) -> None:
     _wait_idle(writers)
-    busy_query = pb.LocalizeRequest(map_id="m", frame=_pb_frame(_flat(4096)))  # ~2 s of work each
+    # Both worker threads busy for seconds: one ingest call of 6 frames of 4096^2 each (~0.5 s of work a
+    # frame on an idle core), into maps of their own so neither waits for the other's write lock.
+    for name in ("busy0", "busy1"):
+        httpx.post(writers.rest_url + "/v1/maps", json={"map_id": name}, timeout=30)
+    busy_calls = [
+        pb.IngestFramesRequest(map_id=f"busy{k}", frames=[_pb_frame(f) for f in _flat_frames(6, 4096, "b")])
+        for k in range(2)
+    ]
     with connect(writers.grpc_addr) as client, ThreadPoolExecutor(2) as pool:
-        busy = [pool.submit(client.stub.Localize, busy_query, timeout=60) for _ in range(2)]
-        time.sleep(0.5)  # both worker threads are taken
+        busy = [pool.submit(client.stub.IngestFrames, iter([m]), timeout=120) for m in busy_calls]
+        _wait_busy(writers)  # both worker threads are taken
         body = json.dumps({"frames": [synthetic_frame(7, "ghost")]}).encode()
         parts = urlsplit(writers.rest_url)
         with socket.create_connection((parts.hostname, parts.port)) as raw:
@@ -139,6 +146,19 @@ def test_queued_work_of_a_client_that_left_never_runs(writers) -> None:
     _wait_idle(writers)
     time.sleep(0.3)
     assert httpx.get(writers.rest_url + "/v1/maps/m/frames/ghost", timeout=30).status_code == 404
+
+
+def _wait_busy(server: server_process.Server) -> None:
+    """Until a small REST call is no longer answered at once: every worker thread is taken. (A probe that
+    times out leaves, so its own queued call never runs.)"""
+    end = time.monotonic() + 30
+    while time.monotonic() < end:
+        try:
+            httpx.get(server.rest_url + "/v1/maps/m", timeout=0.25)
+        except httpx.TimeoutException:
+            return
+        time.sleep(0.05)
+    raise AssertionError("the workers never became busy")
 
 
 def _pb_frame(body: dict) -> pb.Frame:
