@@ -143,6 +143,17 @@ def frame_input(frame: RGBDFrame, with_pose: bool) -> FrameInput:
     )
 
 
+def build_map(rec: Recognizer, name: str, frames: list[RGBDFrame]) -> None:
+    """Create map `name` and ingest `frames` with their ground-truth poses; every frame must be stored."""
+    rec.create_map(name)
+    for i in range(0, len(frames), 16):
+        batch = [frame_input(f, with_pose=True) for f in frames[i : i + 16]]
+        result = rec.ingest(name, batch)
+        if result.stored != len(batch):
+            bad = [o for o in result.outcomes if not o.stored]
+            raise SceneSpecError(f"{name}: map frames rejected: {bad[:3]}")
+
+
 def scene_voxels(frame: RGBDFrame, stride: int) -> np.ndarray:
     pts = depth_to_points(frame.depth, frame.depth_scale, frame.intrinsics, stride=stride)
     return frame_voxels(pts.xyz, frame.pose)
@@ -435,13 +446,7 @@ def evaluate_relocalization(
         served = Recognizer.open(settings)
         try:
             for name, scene in loaded.items():
-                served.create_map(name)
-                for i in range(0, len(scene.map_frames), 16):
-                    batch = [frame_input(f, with_pose=True) for f in scene.map_frames[i : i + 16]]
-                    result = served.ingest(name, batch)
-                    if result.stored != len(batch):
-                        bad = [o for o in result.outcomes if not o.stored]
-                        raise SceneSpecError(f"{name}: map frames rejected: {bad[:3]}")
+                build_map(served, name, scene.map_frames)
                 progress(f"{name}: mapped {len(scene.map_frames)} frames")
             loc = served.runtime.localization
             cal_answers: list[Answer] = []

@@ -50,7 +50,7 @@ from model.data.build.voxelsets import frame_voxel_set
 from model.data.sources import open_source
 from model.ranking import RankingConfig, final_scores, write_ranking
 from service.recognizer import Recognizer
-from service.reloc_eval import SceneSpec, SceneSpecError, frame_input
+from service.reloc_eval import SceneSpec, SceneSpecError, build_map, frame_input
 from service.settings import Settings
 
 THRESHOLDS = (0.2, 0.4, 0.6)
@@ -203,13 +203,7 @@ def _score_scene(
             f"{spec.name}: {len(src)} frames give {len(map_idx)} map frames and {len(query_idx)} queries"
         )
     map_frames = [src[i] for i in map_idx]
-    rec.create_map(spec.name)
-    for i in range(0, len(map_frames), 16):
-        batch = [frame_input(f, with_pose=True) for f in map_frames[i : i + 16]]
-        result = rec.ingest(spec.name, batch)
-        if result.stored != len(batch):
-            bad = [o for o in result.outcomes if not o.stored]
-            raise SceneSpecError(f"{spec.name}: map frames rejected: {bad[:3]}")
+    build_map(rec, spec.name, map_frames)
     map_ids = [frame_input(f, with_pose=False).frame_id for f in map_frames]
     col = {fid: j for j, fid in enumerate(map_ids)}
     map_vox = [frame_voxel_set(f) for f in map_frames]
