@@ -78,6 +78,10 @@ async def run_servers(settings) -> None:  # settings: Settings
             access_log=False,
             lifespan="on",
             timeout_graceful_shutdown=10,
+            # h11 and asyncio named, not "auto": the limits and tests assume them, and an install with
+            # httptools/uvloop present (e.g. the `cluster` extra pulls them) would otherwise switch.
+            http="h11",
+            loop="asyncio",
             h11_max_incomplete_event_size=64 * 1024,
             # The last bound under overload (the work queue refuses first): past it uvicorn answers 503.
             limit_concurrency=settings.http_limit_concurrency,
