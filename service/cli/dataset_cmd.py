@@ -42,6 +42,19 @@ def _parse_splits(values: list[str]) -> tuple[tuple[str, str], ...]:
     return tuple(pairs)
 
 
+def _parse_heads(values: list[str]) -> tuple[tuple[str, float], ...]:
+    pairs = []
+    for value in values:
+        scene, sep, fraction = value.partition("=")
+        try:
+            pairs.append((scene.strip(), float(fraction)))
+        except ValueError:
+            sep = ""
+        if not sep or not scene:
+            raise typer.BadParameter(f"--head takes scene=fraction (e.g. rpy=0.6), got {value!r}")
+    return tuple(pairs)
+
+
 @app.command("build")
 def build(
     inputs: Annotated[
@@ -62,6 +75,10 @@ def build(
     ] = None,
     split: Annotated[
         list[str] | None, typer.Option(help="Put a scene in a split: scene=train|val|test (repeatable).")
+    ] = None,
+    head: Annotated[
+        list[str] | None,
+        typer.Option(help="Build only the first part of a scene in time order: scene=fraction (repeatable)."),
     ] = None,
     keyframe_threshold: Annotated[float, typer.Option(help="T_c: keep a frame below this overlap.")] = 0.5,
     keyframe_metric: Annotated[
@@ -120,6 +137,7 @@ def build(
             ),
             workers=workers,
             progress=show_progress,
+            head=_parse_heads(head or []),
         )
         # SIGTERM (a job scheduler, `kill`) unwinds like Ctrl-C, so temporary scene folders are removed
         # and worker processes stopped; finished scenes stay and a re-run continues from them.
@@ -209,3 +227,63 @@ def stats(
             f"split {name}: {entry['scenes']} scenes, {entry['frames']} frames, {entry['database']} database"
         )
     typer.echo(f"histogram: {path}")
+
+
+def _parse_real(values: list[str]) -> tuple[tuple[str, Path], ...]:
+    pairs = []
+    for value in values:
+        kind, sep, path = value.partition(":")
+        if not sep or not kind or not path:
+            raise typer.BadParameter(f"--real takes SOURCE:PATH (e.g. tum:/data/fr1_rpy), got {value!r}")
+        pairs.append((kind.strip(), Path(path)))
+    return tuple(pairs)
+
+
+@app.command("realism")
+def realism(
+    real: Annotated[
+        list[str] | None,
+        typer.Option(help="A real sequence as SOURCE:PATH (tum, 7scenes, redwood, ...); repeatable."),
+    ] = None,
+    synthetic_scenes: Annotated[int, typer.Option(min=0, help="Procedural scenes to measure.")] = 6,
+    synthetic_frames: Annotated[int, typer.Option(min=1, help="Frames measured per synthetic scene.")] = 15,
+    frames: Annotated[int, typer.Option(min=1, help="Frames measured per real sequence.")] = 30,
+    seed: Annotated[int, typer.Option(help="Seed of the synthetic scenes.")] = 0,
+    before: Annotated[
+        Path | None, typer.Option(help="A previous realism.json: its synthetic figures are drawn as 'before'.")
+    ] = None,
+    out: Annotated[Path, typer.Option(help="Folder for realism.json and the PNGs.")] = Path("realism"),
+    as_json: Annotated[bool, typer.Option("--json", help="Print the comparison rows as JSON.")] = False,
+) -> None:
+    """Measure real vs synthetic frame statistics (depth noise vs range, where depth is missing, normals,
+    colour, clutter, room size, camera height and motion) and write realism.json and comparison PNGs."""
+    from model.data.errors import DatasetFormatError, UnknownSourceError
+    from model.data.realism_figures import RealismRun, run_realism
+
+    try:
+        report = run_realism(
+            RealismRun(
+                real=_parse_real(real or []),
+                out=out,
+                synthetic_scenes=synthetic_scenes,
+                synthetic_frames=synthetic_frames,
+                frames=frames,
+                seed=seed,
+                before=before,
+            )
+        )
+    except (DatasetFormatError, UnknownSourceError, ValueError, OSError, KeyError) as error:
+        raise _fail(error) from None
+    rows = report["comparison"]
+    if as_json:
+        typer.echo(json.dumps(rows, indent=1))
+        return
+    for row in rows:
+        lo_hi = row.get("real_range")
+        real_txt = f"real {lo_hi[0]:.3g}..{lo_hi[1]:.3g}" if lo_hi else "real -"
+        synth = row.get("synthetic")
+        synth_txt = "-" if synth is None else f"{synth:.3g}"
+        gap = row.get("gap_synthetic")
+        gap_txt = "" if gap is None else f"  gap {gap:.2f}"
+        typer.echo(f"{row['figure']:<36} {real_txt:<22} synthetic {synth_txt}{gap_txt}")
+    typer.echo(f"wrote {out / 'realism.json'} and {len(report['figures'])} PNGs in {report['seconds']} s")
