@@ -135,6 +135,23 @@ def serve(
         int | None, typer.Option(help="Recognizer worker threads [PLACEREC_WORKER_THREADS; 4].")
     ] = None,
     no_grpc: Annotated[bool, typer.Option("--no-grpc", help="Serve REST only.")] = False,
+    engine: Annotated[
+        str, typer.Option(help="plain (uvicorn + grpcio) or ray (Ray Serve, REST only; `cluster` extra).")
+    ] = "plain",
+    replicas: Annotated[int, typer.Option(min=1, help="--engine ray: replicas (autoscaling minimum).")] = 1,
+    max_replicas: Annotated[
+        int | None, typer.Option(min=1, help="--engine ray: autoscale up to this many replicas.")
+    ] = None,
+    address: Annotated[
+        str | None, typer.Option(help="--engine ray: Ray cluster to join (e.g. auto); none starts one here.")
+    ] = None,
+    num_cpus: Annotated[
+        int | None, typer.Option(min=1, help="--engine ray, local Ray: logical CPUs [all cores].")
+    ] = None,
+    replica_cpus: Annotated[float, typer.Option(min=0.0, help="--engine ray: CPUs per replica.")] = 1.0,
+    object_store_mb: Annotated[
+        int, typer.Option(min=80, help="--engine ray, local Ray: object store size, MiB.")
+    ] = 128,
 ) -> None:
     """Serve the REST and gRPC APIs with an embedded map store (the README's main command)."""
     import asyncio
@@ -164,8 +181,23 @@ def serve(
     except ServiceError as exc:
         typer.echo(f"placerec: cannot start: {exc.message}", err=True)
         raise typer.Exit(code=2) from exc
+    if engine not in ("plain", "ray"):
+        raise typer.BadParameter("--engine must be plain or ray")
     try:
-        asyncio.run(run_servers(settings))
+        if engine == "ray":  # imported only here: the plain engine never loads Ray
+            from service.cluster.ray_session import RaySessionConfig
+            from service.cluster.serve_engine import ServeEngineConfig, run
+
+            run(
+                settings,
+                ServeEngineConfig(replicas=replicas, max_replicas=max_replicas, replica_cpus=replica_cpus),
+                RaySessionConfig(address=address, num_cpus=num_cpus, object_store_mb=object_store_mb),
+            )
+        else:
+            asyncio.run(run_servers(settings))
+    except ImportError as exc:
+        typer.echo(f"placerec: cannot start: {exc} (--engine ray needs the `cluster` extra)", err=True)
+        raise typer.Exit(code=2) from exc
     except (ModelLoadError, ServiceError) as exc:
         typer.echo(f"placerec: cannot start: {exc}", err=True)
         raise typer.Exit(code=2) from exc
