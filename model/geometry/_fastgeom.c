@@ -4,13 +4,13 @@
  * float64 / int64, outputs preallocated by model/geometry/fastgeom.py), so the build needs neither
  * NumPy headers nor BLAS. The GIL is released while computing.
  *
- * Exactness matters more than speed here: models are trained on the pyramids of the numpy code, so
- *  - fps() evaluates each squared distance with exactly the operations (and rounding) of the numpy
- *    loop's np.dot([p, |p|^2, 1], [-2q, 1, |q|^2]) as the OpenBLAS dgemv_n kernel that recorded the
- *    reference computes it (see dist_fps), and breaks ties like argmax (lowest index);
- *  - knn() orders neighbours by (squared distance, index), distances as ((dx^2 + dy^2) + dz^2).
- * No expression may be contracted into an FMA behind our back: setup.py passes -ffp-contract=off and
- * the pragma below covers clang.
+ * Both kernels are defined by plain IEEE-754 double arithmetic that numpy's element-wise ufuncs
+ * evaluate identically on any machine (no BLAS, no FMA), so the compiled and the numpy paths give the
+ * same indices everywhere, not only where numpy's BLAS happens to round like this file:
+ *  - fps() takes squared distances ((dx^2 + dy^2) + dz^2) and breaks ties like argmax (lowest index);
+ *  - knn() orders neighbours by (squared distance ((dx^2 + dy^2) + dz^2), index).
+ * No expression may be contracted into an FMA (that would change the bits): setup.py passes
+ * -ffp-contract=off and the pragma below covers clang.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -22,10 +22,6 @@
 
 #if defined(__clang__)
 #pragma STDC FP_CONTRACT OFF
-#endif
-
-#if defined(__GNUC__) && (defined(__x86_64__) || defined(__i386__))
-#define FG_X86_DISPATCH 1
 #endif
 
 /* ---------------------------------------------------------------------------------------------- */
@@ -135,81 +131,71 @@ static int grid_build(Grid *g, const double *ref, Py_ssize_t nref, Py_ssize_t k)
 /* Farthest point sampling                                                                        */
 /* ---------------------------------------------------------------------------------------------- */
 
-/* FPS over centred points p [n x 3] with sq[j] = |p_j|^2 (both from numpy, so the centring and the
- * squared norms are numpy's own results). For chosen point c the numpy code computes
- * dist = [c, |c|^2, 1] . [-2p_j, 1, |p_j|^2]^T with dgemv_n on a [5 x n] matrix; OpenBLAS's SkylakeX
- * kernel evaluates element j of the 4-column blocks as fma(a2, c2, fma(a0, c0, a1 * c1)) + |c|^2 and
- * then adds the fifth column (|p_j|^2), and the last n % 4 elements (its scalar tail) as
- * fma(a2, c2, fma(a1, c1, a0 * c0)) + |c|^2 + |p_j|^2, with a = -2p (exact). Matched bit for bit
- * against np.dot on the machine that recorded the reference (tests/geometry/test_preprocess_identity.py).
+/* FPS over points p [n x 3]. The squared distance of point j to the chosen point c is
+ * ((dx * dx + dy * dy) + dz * dz) with d = p_j - c: the same IEEE operations, in the same order, as the
+ * numpy loop of sampling.farthest_point_sampling, so both give the same bits on any machine (no BLAS,
+ * no FMA). Ties (equal running minima at the argmax) go to the lowest index, as numpy's argmax.
  *
  * Only the points whose running minimum can change are visited: the points are binned in a grid, and
  * a cell is skipped when its box is farther from c than the largest running minimum inside it (plus a
- * margin far above the rounding of the expanded form). A skipped point's distance would have been
- * larger than its minimum, so every minimum, and the argmax (lowest index among equal maxima, as
- * numpy's), are exactly those of the full loop. */
-#define FG_FPS_BODY                                                                                   \
-    {                                                                                                 \
-        Py_ssize_t i, c, s, cells = g->dims[0] * g->dims[1] * g->dims[2];                             \
-        Py_ssize_t body = total - (total % 4), current = 0;                                           \
-        for (s = 0; s < total; s++) min_dist[s] = INFINITY;                                           \
-        for (c = 0; c < cells; c++) {                                                                 \
-            cell_max[c] = INFINITY;                                                                   \
-            cell_arg[c] = g->start[c] < g->start[c + 1] ? g->order[g->start[c]] : -1;                 \
-        }                                                                                             \
-        for (i = 0; i < n; i++) {                                                                     \
-            const double c0 = pts[3 * current], c1 = pts[3 * current + 1], c2 = pts[3 * current + 2]; \
-            const double csq = sq[current];                                                           \
-            const double slack = 1e-12 * (1.0 + csq + max_sq);                                        \
-            double best = -INFINITY;                                                                  \
-            int64_t arg = -1;                                                                         \
-            Py_ssize_t cx, cy, cz;                                                                    \
-            chosen[i] = (int64_t)current;                                                             \
-            c = 0;                                                                                    \
-            for (cx = 0; cx < g->dims[0]; cx++) {                                                     \
-                double gx = gap(c0, g->lo[0], g->cell, cx);                                           \
-                for (cy = 0; cy < g->dims[1]; cy++) {                                                 \
-                    double gy = gap(c1, g->lo[1], g->cell, cy), gxy = gx * gx + gy * gy;              \
-                    for (cz = 0; cz < g->dims[2]; cz++, c++) {                                        \
-                        double gz, m;                                                                 \
-                        int64_t am;                                                                   \
-                        if (cell_arg[c] < 0) continue;                                                \
-                        gz = gap(c2, g->lo[2], g->cell, cz);                                          \
-                        if (!(gxy + gz * gz > cell_max[c] + slack)) {                                 \
-                            m = -INFINITY;                                                            \
-                            am = -1;                                                                  \
-                            for (s = g->start[c]; s < g->start[c + 1]; s++) {                         \
-                                const Py_ssize_t j = (Py_ssize_t)g->order[s];                         \
-                                const double a0 = -2.0 * pts[3 * j], a1 = -2.0 * pts[3 * j + 1];      \
-                                const double a2 = -2.0 * pts[3 * j + 2];                              \
-                                double acc, v;                                                        \
-                                if (j < body) {                                                       \
-                                    acc = fma(a2, c2, fma(a0, c0, a1 * c1));                          \
-                                } else {                                                              \
-                                    acc = fma(a2, c2, fma(a1, c1, a0 * c0));                          \
-                                }                                                                     \
-                                acc = (acc + csq) + sq[j];                                            \
-                                v = min_dist[s];                                                      \
-                                if (acc < v) v = acc;                                                 \
-                                min_dist[s] = v;                                                      \
-                                if (v > m) { /* members ascend by index: first of equal maxima */     \
-                                    m = v;                                                            \
-                                    am = (int64_t)j;                                                  \
-                                }                                                                     \
-                            }                                                                         \
-                            cell_max[c] = m;                                                          \
-                            cell_arg[c] = am;                                                         \
-                        }                                                                             \
-                        if (cell_max[c] > best || (cell_max[c] == best && cell_arg[c] < arg)) {       \
-                            best = cell_max[c];                                                       \
-                            arg = cell_arg[c];                                                        \
-                        }                                                                             \
-                    }                                                                                 \
-                }                                                                                     \
-            }                                                                                         \
-            current = (Py_ssize_t)arg;                                                                \
-        }                                                                                             \
+ * margin far above the rounding of the distance). A skipped point's distance would have been larger
+ * than its minimum, so every minimum, and the argmax (lowest index among equal maxima), are exactly
+ * those of the full loop. */
+static double gap(double v, double lo, double cell, Py_ssize_t index);
+
+static void fps_loop(const Grid *g, const double *pts, double max_sq, Py_ssize_t total, Py_ssize_t n,
+                     int64_t *chosen, double *min_dist, double *cell_max, int64_t *cell_arg)
+{
+    Py_ssize_t i, c, s, cells = g->dims[0] * g->dims[1] * g->dims[2], current = 0;
+    for (s = 0; s < total; s++) min_dist[s] = INFINITY;
+    for (c = 0; c < cells; c++) {
+        cell_max[c] = INFINITY;
+        cell_arg[c] = g->start[c] < g->start[c + 1] ? g->order[g->start[c]] : -1;
     }
+    for (i = 0; i < n; i++) {
+        const double c0 = pts[3 * current], c1 = pts[3 * current + 1], c2 = pts[3 * current + 2];
+        const double slack = 1e-12 * (1.0 + max_sq);
+        double best = -INFINITY;
+        int64_t arg = -1;
+        Py_ssize_t cx, cy, cz;
+        chosen[i] = (int64_t)current;
+        c = 0;
+        for (cx = 0; cx < g->dims[0]; cx++) {
+            double gx = gap(c0, g->lo[0], g->cell, cx);
+            for (cy = 0; cy < g->dims[1]; cy++) {
+                double gy = gap(c1, g->lo[1], g->cell, cy), gxy = gx * gx + gy * gy;
+                for (cz = 0; cz < g->dims[2]; cz++, c++) {
+                    double gz, m;
+                    int64_t am;
+                    if (cell_arg[c] < 0) continue;
+                    gz = gap(c2, g->lo[2], g->cell, cz);
+                    if (!(gxy + gz * gz > cell_max[c] + slack)) {
+                        m = -INFINITY;
+                        am = -1;
+                        for (s = g->start[c]; s < g->start[c + 1]; s++) {
+                            const double *p = g->sorted + 3 * s;
+                            const double dx = p[0] - c0, dy = p[1] - c1, dz = p[2] - c2;
+                            double v = min_dist[s], d = (dx * dx + dy * dy) + dz * dz;
+                            if (d < v) v = d;
+                            min_dist[s] = v;
+                            if (v > m) { /* members ascend by index: first of equal maxima */
+                                m = v;
+                                am = g->order[s];
+                            }
+                        }
+                        cell_max[c] = m;
+                        cell_arg[c] = am;
+                    }
+                    if (cell_max[c] > best || (cell_max[c] == best && cell_arg[c] < arg)) {
+                        best = cell_max[c];
+                        arg = cell_arg[c];
+                    }
+                }
+            }
+        }
+        current = (Py_ssize_t)arg;
+    }
+}
 
 /* Distance from coordinate v to cell `index` of an axis (0 inside), shrunk a little so that rounding
  * in the binning can never make it exceed the true distance of a member. */
@@ -222,24 +208,13 @@ static double gap(double v, double lo, double cell, Py_ssize_t index)
     return d > 0.0 ? d : 0.0;
 }
 
-static void fps_generic(const Grid *g, const double *pts, const double *sq, double max_sq, Py_ssize_t total,
-                        Py_ssize_t n, int64_t *chosen, double *min_dist, double *cell_max,
-                        int64_t *cell_arg) FG_FPS_BODY
-
-#ifdef FG_X86_DISPATCH
-/* Same code compiled with hardware FMA; without it fma() is a libm call per element. */
-__attribute__((target("fma"))) static void fps_fma(const Grid *g, const double *pts, const double *sq,
-                                                   double max_sq, Py_ssize_t total, Py_ssize_t n,
-                                                   int64_t *chosen, double *min_dist, double *cell_max,
-                                                   int64_t *cell_arg) FG_FPS_BODY
-#endif
-
 /* Returns 0 on allocation failure. About 8 points per cell: few enough to skip most of the cloud once
- * the sampled points are dense, enough that scanning the cells costs little. */
-static int fps_run(const double *pts, const double *sq, Py_ssize_t total, Py_ssize_t n, int64_t *chosen)
+ * the sampled points are dense, enough that scanning the cells costs little. min_dist is kept in the
+ * grid's (cell-sorted) order. */
+static int fps_run(const double *pts, Py_ssize_t total, Py_ssize_t n, int64_t *chosen)
 {
     Grid g;
-    Py_ssize_t cells, j;
+    Py_ssize_t cells, j, a;
     double *min_dist, *cell_max, max_sq = 0.0;
     int64_t *cell_arg;
     if (!grid_build(&g, pts, total, 8 * 27 < total ? 8 * 27 : total)) return 0;
@@ -254,13 +229,17 @@ static int fps_run(const double *pts, const double *sq, Py_ssize_t total, Py_ssi
         grid_free(&g);
         return 0;
     }
-    for (j = 0; j < total; j++) max_sq = sq[j] > max_sq ? sq[j] : max_sq;
-#ifdef FG_X86_DISPATCH
-    if (__builtin_cpu_supports("fma"))
-        fps_fma(&g, pts, sq, max_sq, total, n, chosen, min_dist, cell_max, cell_arg);
-    else
-#endif
-        fps_generic(&g, pts, sq, max_sq, total, n, chosen, min_dist, cell_max, cell_arg);
+    /* the squared extent of the cloud bounds every distance: the pruning margin's scale */
+    for (a = 0; a < 3; a++) {
+        double lo = pts[a], hi = pts[a];
+        for (j = 1; j < total; j++) {
+            double v = pts[3 * j + a];
+            lo = v < lo ? v : lo;
+            hi = v > hi ? v : hi;
+        }
+        max_sq += (hi - lo) * (hi - lo);
+    }
+    fps_loop(&g, pts, max_sq, total, n, chosen, min_dist, cell_max, cell_arg);
     free(min_dist);
     free(cell_max);
     free(cell_arg);
@@ -472,35 +451,29 @@ static int get_buffer(PyObject *obj, Py_buffer *view, char kind, Py_ssize_t coun
 }
 
 PyDoc_STRVAR(fps_doc,
-             "fps(points, sq, out) -> None\n\n"
-             "Farthest point sampling: points [N x 3] float64 centred, sq [N] float64 their squared norms,\n"
-             "out [n] int64 receives the chosen indices (start 0, lowest index on ties).");
+             "fps(points, out) -> None\n\n"
+             "Farthest point sampling: points [N x 3] float64, out [n] int64 receives the chosen indices\n"
+             "(start 0, squared distances ((dx^2 + dy^2) + dz^2), lowest index on ties).");
 
 static PyObject *py_fps(PyObject *self, PyObject *args)
 {
-    PyObject *o_pts, *o_sq, *o_out;
-    Py_buffer b_pts, b_sq, b_out;
+    PyObject *o_pts, *o_out;
+    Py_buffer b_pts, b_out;
     Py_ssize_t total, n;
     (void)self;
-    if (!PyArg_ParseTuple(args, "OOO", &o_pts, &o_sq, &o_out)) return NULL;
-    if (PyObject_GetBuffer(o_sq, &b_sq, PyBUF_C_CONTIGUOUS) != 0) return NULL;
-    total = b_sq.len / 8;
-    PyBuffer_Release(&b_sq);
+    if (!PyArg_ParseTuple(args, "OO", &o_pts, &o_out)) return NULL;
+    if (PyObject_GetBuffer(o_pts, &b_pts, PyBUF_C_CONTIGUOUS) != 0) return NULL;
+    total = b_pts.len / 24;
+    PyBuffer_Release(&b_pts);
     if (!get_buffer(o_pts, &b_pts, 'd', 3 * total, 0, "points")) return NULL;
-    if (!get_buffer(o_sq, &b_sq, 'd', total, 0, "sq")) {
-        PyBuffer_Release(&b_pts);
-        return NULL;
-    }
     if (PyObject_GetBuffer(o_out, &b_out, PyBUF_C_CONTIGUOUS) != 0) {
         PyBuffer_Release(&b_pts);
-        PyBuffer_Release(&b_sq);
         return NULL;
     }
     n = b_out.len / 8;
     PyBuffer_Release(&b_out);
     if (!get_buffer(o_out, &b_out, 'i', n, 1, "out")) {
         PyBuffer_Release(&b_pts);
-        PyBuffer_Release(&b_sq);
         return NULL;
     }
     if (!(0 < n && n <= total)) {
@@ -509,8 +482,7 @@ static PyObject *py_fps(PyObject *self, PyObject *args)
     }
     {
         int ok;
-        Py_BEGIN_ALLOW_THREADS ok = fps_run((const double *)b_pts.buf, (const double *)b_sq.buf, total, n,
-                                            (int64_t *)b_out.buf);
+        Py_BEGIN_ALLOW_THREADS ok = fps_run((const double *)b_pts.buf, total, n, (int64_t *)b_out.buf);
         Py_END_ALLOW_THREADS if (!ok)
         {
             PyErr_NoMemory();
@@ -518,12 +490,10 @@ static PyObject *py_fps(PyObject *self, PyObject *args)
         }
     }
     PyBuffer_Release(&b_pts);
-    PyBuffer_Release(&b_sq);
     PyBuffer_Release(&b_out);
     Py_RETURN_NONE;
 fail:
     PyBuffer_Release(&b_pts);
-    PyBuffer_Release(&b_sq);
     PyBuffer_Release(&b_out);
     return NULL;
 }

@@ -1,15 +1,18 @@
 """The compiled kernels (model/geometry/_fastgeom.c, _fastcloud.c) and the switch back to numpy.
 
 sampling.py, knn.py and normals.py (FPS, kNN, PCA normals: _fastgeom) and rgbd.py (back-projection:
-_fastcloud) call these when the extensions were built and fall back to their
-own numpy code when they were not (a machine without a C compiler installs placerec all the same; the
-extensions are optional builds). Both paths give the same network inputs: see the C files for how
-their arithmetic reproduces numpy's, and tests/geometry/test_fastgeom.py.
+_fastcloud) call these when the extensions were built and fall back to their own numpy code when they
+were not (a machine without a C compiler installs placerec all the same; the extensions are optional
+builds) or when PLACEREC_NO_KERNELS=1. Both paths follow one definition of each result (IEEE-754
+element-wise arithmetic, fixed tie-breaking, no BLAS), so they give the same FPS levels and kNN tables
+on any machine and normals within rounding: tests/geometry/test_fastgeom.py and
+test_preprocess_identity.py. kernels_in_use() says which path runs (readiness, startup log, version).
 """
 
 from __future__ import annotations
 
 import logging
+import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 from types import ModuleType
@@ -20,18 +23,26 @@ _log = logging.getLogger(__name__)
 
 
 def _load(name: str) -> ModuleType | None:
-    """The extension module model.geometry.<name>, or None (logged at debug level) when not importable."""
+    """The extension module model.geometry.<name>, or None (logged) when not importable."""
     try:
         module = __import__(f"model.geometry.{name}", fromlist=[name])
     except ImportError as err:
-        _log.debug("model.geometry.%s not importable (%s): using the numpy code", name, err)
+        _log.info("model.geometry.%s not importable (%s): using the numpy code", name, err)
         return None
     return module
 
 
-_EXTENSION = _load("_fastgeom")
-_CLOUD = _load("_fastcloud")
+# PLACEREC_NO_KERNELS=1 runs the numpy code as on a machine where the extensions were never built.
+_NO_KERNELS = os.environ.get("PLACEREC_NO_KERNELS", "").strip() not in ("", "0")
+_EXTENSION = None if _NO_KERNELS else _load("_fastgeom")
+_CLOUD = None if _NO_KERNELS else _load("_fastcloud")
 _numpy_only = False
+
+
+def kernels_in_use() -> dict[str, bool]:
+    """{"_fastgeom": ..., "_fastcloud": ...}: True where that compiled extension is used right now
+    (built, importable, not switched off by PLACEREC_NO_KERNELS or numpy_only())."""
+    return {"_fastgeom": enabled(), "_fastcloud": cloud_enabled()}
 
 
 def enabled() -> bool:
@@ -58,16 +69,14 @@ def numpy_only() -> Iterator[None]:
         _numpy_only = previous
 
 
-def fps(centred: np.ndarray, sq: np.ndarray, n: int) -> np.ndarray:
-    """Indices [n] int64 of farthest point sampling over centred [N x 3] float64 with sq [N] = |p|^2.
+def fps(points: np.ndarray, n: int) -> np.ndarray:
+    """Indices [n] int64 of farthest point sampling over points [N x 3] float64.
 
     Same contract and arithmetic as the numpy loop of sampling.farthest_point_sampling (start 0,
-    running minimum, lowest index on ties). Requires enabled().
+    running minimum of ((dx^2 + dy^2) + dz^2), lowest index on ties). Requires enabled().
     """
     out = np.empty(n, dtype=np.int64)
-    _EXTENSION.fps(
-        np.ascontiguousarray(centred, dtype=np.float64), np.ascontiguousarray(sq, dtype=np.float64), out
-    )
+    _EXTENSION.fps(np.ascontiguousarray(points, dtype=np.float64), out)
     return out
 
 
@@ -154,38 +163,3 @@ def backproject(
         rgb,
     )
     return xyz[:n].copy(), pixels[:n].copy(), None if rgb is None else rgb[:n].copy()
-
-
-# Two squared distances closer than this (times 1 + 2|q|^2 + 2d, the magnitude the numpy expanded form
-# |r|^2 - 2 q.r rounds at) may be ordered differently by numpy's primitives, whose rounding and
-# tie-breaking (argpartition, cKDTree traversal) the compiled kernel does not reproduce. That form's
-# error is a few ulp of that magnitude (~1e-15 relative), so 1e-11 leaves a wide margin.
-_TIE_RELATIVE = 1e-11
-
-
-def tie_tolerance(query: np.ndarray, dist: np.ndarray) -> np.ndarray:
-    """[M] float64: squared-distance gaps up to this count as ties in the knn() rows dist [M x w]."""
-    return _TIE_RELATIVE * (1.0 + 2.0 * np.einsum("ni,ni->n", query, query) + 2.0 * dist[:, -1])
-
-
-def tied_rows(
-    query: np.ndarray, nbr: np.ndarray, dist: np.ndarray, kept: int, inner: bool = True
-) -> np.ndarray:
-    """bool [M]: rows of a knn() result [M x w] whose first `kept` columns numpy could choose differently.
-
-    A row is tied when its kept-th and (kept+1)-th distances (columns kept-1, kept; w > kept) are equal
-    or nearly so: which of them is kept is then up to numpy's tie-breaking. With inner, also when two
-    kept neighbours are nearly but not exactly equally distant, as numpy's rounding could order them
-    the other way. Exactly equal distances inside a row are no tie here: ((dx^2 + dy^2) + dz^2) is how
-    the identity test measures distance too, and it accepts either order of equally distant neighbours.
-    Tied rows are recomputed with numpy, so the table stays what numpy gives.
-    """
-    tol = tie_tolerance(query, dist)
-    gaps = np.diff(dist, axis=1)
-    tied = np.zeros(nbr.shape[0], dtype=bool)
-    if nbr.shape[1] > kept:
-        tied |= gaps[:, kept - 1] <= tol
-    if inner and kept > 1:
-        inside = gaps[:, : kept - 1]
-        tied |= ((inside > 0.0) & (inside <= tol[:, None])).any(axis=1)
-    return tied

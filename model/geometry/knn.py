@@ -1,4 +1,11 @@
-"""k-nearest-neighbour tables with the point itself left out (the authors' ``knn(K+1)[:, 1:]``)."""
+"""k-nearest-neighbour tables with the point itself left out (the authors' ``knn(K+1)[:, 1:]``).
+
+Every table has one right answer on every machine: neighbours ordered by (squared distance, index),
+the distance ((dx^2 + dy^2) + dz^2) in float64. The compiled kernel (fastgeom.knn) computes exactly
+that; the numpy path takes candidates from scipy's k-d tree and re-sorts them by that key (nearest()).
+So both paths give the same indices, exact distance ties included, whatever BLAS or CPU they run on,
+and a narrower table is the first columns of a wider one.
+"""
 
 from __future__ import annotations
 
@@ -8,22 +15,62 @@ from scipy.spatial import cKDTree
 from model.geometry import fastgeom
 from model.geometry.errors import GeometryError
 
-# Up to this many query x reference pairs, a dense distance matrix and argpartition beat the k-d tree,
-# which costs ~0.1 us per returned neighbour. Measured at the pyramid's sizes on one core: 800 x 800,
-# k 98: 4.7 ms dense vs 7.4 ms tree; 800 x 3000: 13.7 ms dense vs 8.5 ms tree.
-_DENSE_MAX_PAIRS = 1_000_000
+# The tree's own distance arithmetic can differ from ours by a few ulp; a row whose k-th distance is
+# within this relative margin of the farthest candidate the tree returned may have an equally near
+# point the tree left out, and is completed by a radius search (rare: exact ties at the boundary).
+_BOUNDARY_MARGIN = 1e-9
 
 
-def _dense_knn(query: np.ndarray, reference: np.ndarray, k: int, self_index: np.ndarray | None) -> np.ndarray:
-    """[M x k] sorted nearest reference indices by brute force; self_index forces those to rank first."""
-    # |r|^2 - 2 q.r orders references like |q - r|^2 for a fixed query (|q|^2 is a per-row constant).
-    dist = (-2.0 * query) @ reference.T
-    dist += np.einsum("ni,ni->n", reference, reference)[None, :]
-    if self_index is not None:
-        dist[np.arange(query.shape[0]), self_index] = -np.inf
-    part = np.argpartition(dist, k, axis=1)[:, : k + 1]
-    order = np.argsort(np.take_along_axis(dist, part, axis=1), axis=1)
-    return np.ascontiguousarray(np.take_along_axis(part, order, axis=1)[:, 1:])
+def _squared(query: np.ndarray, reference: np.ndarray, nbr: np.ndarray) -> np.ndarray:
+    """[M x w] ((dx^2 + dy^2) + dz^2) from each query [M x 3] to its reference rows nbr [M x w]."""
+    diff = reference[nbr] - query[:, None, :]
+    diff *= diff
+    return (diff[..., 0] + diff[..., 1]) + diff[..., 2]
+
+
+def _first_by_key(dist: np.ndarray, nbr: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The first k columns of each row of (dist, nbr) [M x w] in (distance, index) order."""
+    order = np.lexsort((nbr, dist), axis=-1)[:, :k]
+    return np.take_along_axis(nbr, order, axis=1), np.take_along_axis(dist, order, axis=1)
+
+
+def _numpy_nearest(
+    query: np.ndarray, reference: np.ndarray, k: int, skip: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """fastgeom.knn's contract in numpy: the tree's k+2 nearest, re-sorted by (distance, index)."""
+    m, total = query.shape[0], reference.shape[0]
+    tree = cKDTree(reference)
+    width = min(k + 2, total)
+    nbr = tree.query(query, k=width)[1].reshape(m, width).astype(np.int64)
+    dist = _squared(query, reference, nbr)
+    # Every point the tree did not return is at least as far as its last candidate (up to rounding).
+    bound = dist.max(axis=1)
+    if skip is not None:
+        dist[nbr == skip[:, None]] = np.inf
+    nbr, dist = _first_by_key(dist, nbr, k)
+    unsure = np.flatnonzero(dist[:, -1] >= bound * (1.0 - _BOUNDARY_MARGIN)) if width < total else []
+    for r in unsure:
+        radius = np.sqrt(dist[r, -1]) * (1.0 + _BOUNDARY_MARGIN) + 1e-300
+        near = np.asarray(tree.query_ball_point(query[r], radius), dtype=np.int64)
+        d = _squared(query[r : r + 1], reference, near[None, :])
+        if skip is not None:
+            d[near[None, :] == skip[r]] = np.inf
+        nbr[r], dist[r] = (a[0] for a in _first_by_key(d, near[None, :], k))
+    return np.ascontiguousarray(nbr), np.ascontiguousarray(dist)
+
+
+def nearest(
+    query: np.ndarray, reference: np.ndarray, k: int, skip: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """The k nearest reference [N x 3] points of each query [M x 3] (float64): indices [M x k] int64
+    and squared distances [M x k] float64, rows ascending by (distance, index).
+
+    skip [M] int64 names one reference index per query to leave out, or None. The compiled kernel
+    when it is in use, else numpy; both give the same result.
+    """
+    if fastgeom.enabled():
+        return fastgeom.knn(query, reference, k, skip=skip)
+    return _numpy_nearest(query, reference, k, skip)
 
 
 def knn_table(
@@ -31,18 +78,13 @@ def knn_table(
     reference: np.ndarray,
     k: int,
     query_indices: np.ndarray | None = None,
-    prefix_of: int | None = None,
 ) -> np.ndarray:
     """Indices [M x k] int64 into reference [N x 3] of the k nearest neighbours of each query [M x 3].
 
-    Rows are sorted by ascending distance. The K+1 nearest are looked up and one is dropped:
-    with query_indices [M] (query = reference[query_indices]) the point's own index is removed, or
-    the farthest when the point itself is not among them (a duplicate of it is); without it the first
-    column is dropped, as the authors do. Naming the indices keeps "a point is never its own neighbour"
-    true even when the cloud holds repeated points, whose distance ties make the first column arbitrary.
-
-    prefix_of (K > k): the table is exactly the first k columns of the K-wide one, ties broken as there,
-    for about the cost of a k-wide search (see _prefix_table).
+    Rows are sorted by (distance, index). With query_indices [M] (query = reference[query_indices]) the
+    point's own index is left out; without it the first of the K+1 nearest is dropped, as the authors
+    do. Naming the indices keeps "a point is never its own neighbour" true even when the cloud holds
+    repeated points. Each table is the first k columns of the wider ones.
     """
     if query.ndim != 2 or query.shape[1] != 3 or reference.ndim != 2 or reference.shape[1] != 3:
         raise GeometryError(
@@ -53,98 +95,11 @@ def knn_table(
             f"need 0 < k < {reference.shape[0]} reference points for a self-free table, got k={k}"
         )
     m = query.shape[0]
-    if query_indices is not None:
-        query_indices = np.asarray(query_indices, dtype=np.int64)
-        if query_indices.shape != (m,):
-            raise GeometryError(f"query_indices must be [{m}], got shape {query_indices.shape}")
-    query = np.asarray(query, dtype=np.float64)
-    reference = np.asarray(reference, dtype=np.float64)
-    if prefix_of is not None and prefix_of != k:
-        if not k < prefix_of < reference.shape[0]:
-            raise GeometryError(f"need k={k} < prefix_of={prefix_of} < {reference.shape[0]} reference points")
-        return _prefix_table(query, reference, k, prefix_of, query_indices)
-    dense = m * reference.shape[0] <= _DENSE_MAX_PAIRS
-    rows = None
-    if fastgeom.enabled():
-        table, tied = _compiled_knn(query, reference, k, query_indices)
-        if not tied.any():
-            return table
-        # Rows whose neighbours tie are recomputed with the primitive numpy uses for this table size,
-        # so the table is exactly numpy's (tie-breaking included): per row for the tree, whose answer
-        # for one query does not depend on the others, whole for the dense path.
-        if not dense:
-            rows = np.flatnonzero(tied)
-    if dense:
-        return _dense_knn(query, reference, k, query_indices).astype(np.int64, copy=False)
-    if rows is None:
-        return _tree_knn(query, reference, k, query_indices)
-    table[rows] = _tree_knn(query[rows], reference, k, None if query_indices is None else query_indices[rows])
-    return table
-
-
-def _prefix_table(
-    query: np.ndarray, reference: np.ndarray, k: int, full: int, query_indices: np.ndarray | None
-) -> np.ndarray:
-    """knn_table(query, reference, full, query_indices)[:, :k], computing the full width only where needed.
-
-    A row whose k+1 nearest (k+2 without query_indices, whose first is dropped) are all apart by more
-    than the tie tolerance has one right answer, which the k-wide search finds. Any other row is
-    recomputed exactly as the full table computes it: per row for the tree path (the compiled kernel at
-    full width, numpy's tree where that is tied), the whole table for the dense path, whose tie-breaking
-    is the table's.
-    """
-    if not fastgeom.enabled():
-        return np.ascontiguousarray(knn_table(query, reference, full, query_indices)[:, :k])
-    if query_indices is not None:
-        nbr, dist = fastgeom.knn(query, reference, k + 1, skip=query_indices)
-        table = np.ascontiguousarray(nbr[:, :k])
-    else:
-        nbr, dist = fastgeom.knn(query, reference, k + 2)
-        table = np.ascontiguousarray(nbr[:, 1 : k + 1])
-    uncertain = (np.diff(dist, axis=1) <= fastgeom.tie_tolerance(query, dist)[:, None]).any(axis=1)
-    if not uncertain.any():
-        return table
-    if query.shape[0] * reference.shape[0] <= _DENSE_MAX_PAIRS:
-        return np.ascontiguousarray(knn_table(query, reference, full, query_indices)[:, :k])
-    rows = np.flatnonzero(uncertain)
-    own = None if query_indices is None else query_indices[rows]
-    wide, tied = _compiled_knn(query[rows], reference, full, own)
-    if tied.any():
-        wide[tied] = _tree_knn(query[rows[tied]], reference, full, None if own is None else own[tied])
-    table[rows] = wide[:, :k]
-    return table
-
-
-def _compiled_knn(
-    query: np.ndarray, reference: np.ndarray, k: int, query_indices: np.ndarray | None
-) -> tuple[np.ndarray, np.ndarray]:
-    """knn_table's [M x k] table by the compiled kernel, and bool [M]: rows numpy might break differently.
-
-    One neighbour more than kept is looked up to see whether the last kept one ties with the next.
-    """
-    if query_indices is not None:
-        # Leaving the own index out of the search gives what both numpy paths keep: its k nearest others.
-        width = min(k + 1, reference.shape[0] - 1)
-        nbr, dist = fastgeom.knn(query, reference, width, skip=query_indices)
-        return np.ascontiguousarray(nbr[:, :k]), fastgeom.tied_rows(query, nbr, dist, kept=k)
-    width = min(k + 2, reference.shape[0])
-    nbr, dist = fastgeom.knn(query, reference, width)
-    tied = fastgeom.tied_rows(query, nbr, dist, kept=k + 1)
-    # Which point is first (and dropped) is numpy's choice too when the first two are equally near.
-    tied |= dist[:, 1] - dist[:, 0] <= fastgeom.tie_tolerance(query, dist)
-    return np.ascontiguousarray(nbr[:, 1 : k + 1]), tied
-
-
-def _tree_knn(
-    query: np.ndarray, reference: np.ndarray, k: int, query_indices: np.ndarray | None
-) -> np.ndarray:
-    """[M x k] by cKDTree: the K+1 nearest, then the own index (or the first column) dropped."""
-    m = query.shape[0]
-    _, nbr = cKDTree(reference).query(query, k=k + 1)
-    nbr = nbr.reshape(m, k + 1).astype(np.int64)
+    query = np.ascontiguousarray(query, dtype=np.float64)
+    reference = np.ascontiguousarray(reference, dtype=np.float64)
     if query_indices is None:
-        return np.ascontiguousarray(nbr[:, 1:])
-    is_self = nbr == query_indices[:, None]
-    # Rows that do not contain their own index drop their last (farthest) column instead.
-    is_self[~is_self.any(axis=1), k] = True
-    return nbr[~is_self].reshape(m, k)
+        return np.ascontiguousarray(nearest(query, reference, k + 1)[0][:, 1:])
+    query_indices = np.asarray(query_indices, dtype=np.int64)
+    if query_indices.shape != (m,):
+        raise GeometryError(f"query_indices must be [{m}], got shape {query_indices.shape}")
+    return nearest(query, reference, k, skip=query_indices)[0]

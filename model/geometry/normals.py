@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from model.geometry import fastgeom
 from model.geometry.errors import GeometryError
+from model.geometry.knn import nearest
 
 
 def smallest_eigenvectors(cov: np.ndarray) -> np.ndarray:
@@ -52,20 +52,6 @@ def smallest_eigenvectors(cov: np.ndarray) -> np.ndarray:
     return vectors
 
 
-def _neighbourhoods(points: np.ndarray, centres: np.ndarray, k: int) -> np.ndarray:
-    """Indices [M x k] of the k nearest points [N x 3] (k <= N) of each centre [M x 3], itself included."""
-    if not fastgeom.enabled():
-        return cKDTree(points).query(centres, k=k)[1].reshape(centres.shape[0], k)
-    # One more than needed shows whether the k-th nearest ties with the next; the tree decides those
-    # rows, so the neighbourhoods are the tree's exactly (a tied neighbour changes the normal).
-    nbr, dist = fastgeom.knn(centres, points, min(k + 1, points.shape[0]))
-    tied = np.flatnonzero(fastgeom.tied_rows(centres, nbr, dist, kept=k, inner=False))
-    nbr = np.ascontiguousarray(nbr[:, :k])
-    if tied.size:
-        nbr[tied] = cKDTree(points).query(centres[tied], k=k)[1].reshape(tied.size, k)
-    return nbr
-
-
 def estimate_normals(
     xyz: np.ndarray,
     k: int = 20,
@@ -93,7 +79,8 @@ def estimate_normals(
     points = xyz.astype(np.float64)
     centres = points if at is None else points[np.asarray(at, dtype=np.int64)]
     k = min(k, n)
-    nbr = _neighbourhoods(points, centres, k)
+    # Itself included; (distance, index) order makes a tied k-th neighbour the same one on every path.
+    nbr = nearest(centres, points, k)[0]
     view = np.asarray(viewpoint, dtype=np.float64)
     if fastgeom.enabled():
         normals, unstable, cov = fastgeom.normals(points, centres, nbr, view)

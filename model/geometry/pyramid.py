@@ -116,7 +116,7 @@ def build_pyramid(
 
     Level s+1 is sampled from level s (nested subsets, as the authors' SampleKNN does), so each level is
     spread evenly over the previous one. widths (default: all K_s) narrows the tables to the nearest W_s
-    neighbours, exactly the first W_s columns of the full tables (knn_table's prefix_of); the levels do
+    neighbours, exactly the first W_s columns of the full tables (knn_table's rows are in a fixed order); the levels do
     not depend on it. All arrays are read-only.
     """
     cfg = PyramidConfig() if cfg is None else cfg
@@ -131,11 +131,11 @@ def build_pyramid(
     level_xyz = np.ascontiguousarray(xyz, dtype=np.float64)
     level_abs = np.arange(xyz.shape[0], dtype=np.int64)
     levels, absolute, edges, self_edges = [], [level_abs], [], []
-    for size, k, k_edges, k_self in zip(cfg.sizes, cfg.knn, widths.edges, widths.self_edges, strict=True):
+    for size, k_edges, k_self in zip(cfg.sizes, widths.edges, widths.self_edges, strict=True):
         idx = farthest_point_sampling(level_xyz, size)
         next_xyz = level_xyz[idx]
-        edges.append(knn_table(next_xyz, level_xyz, k_edges, query_indices=idx, prefix_of=k))
-        self_edges.append(knn_table(next_xyz, next_xyz, k_self, query_indices=np.arange(size), prefix_of=k))
+        edges.append(knn_table(next_xyz, level_xyz, k_edges, query_indices=idx))
+        self_edges.append(knn_table(next_xyz, next_xyz, k_self, query_indices=np.arange(size)))
         levels.append(idx)
         level_abs = level_abs[idx]
         absolute.append(level_abs)

@@ -19,26 +19,25 @@ def farthest_point_sampling(xyz: np.ndarray, n: int) -> np.ndarray:
     total = xyz.shape[0]
     if not 0 < n <= total:
         raise GeometryError(f"cannot sample {n} points from {total}")
-    # Centred float64 so that |p|^2 - 2 p.q + |q|^2 keeps sub-millimetre precision. Written as one
-    # product [q, |q|^2, 1] . [-2p, 1, |p|^2]^T, each step is three numpy calls (dot, minimum, argmax),
-    # which is what makes a pure numpy loop fast enough; the [5 x N] layout makes the dot a
-    # contiguous vector-matrix product (twice as fast as matrix-vector on [N x 5]).
-    points = xyz.astype(np.float64)
-    points -= points.mean(axis=0)
-    sq = np.einsum("ni,ni->n", points, points)[:, None]
+    # Direct differences ((dx^2 + dy^2) + dz^2), element-wise: IEEE-754 rounds each ufunc's result the
+    # same way on every machine, so this loop and the compiled kernel (which does the same operations)
+    # agree bit for bit whatever BLAS numpy uses, ties included. Axis-major rows keep each ufunc on a
+    # contiguous array.
+    points = np.ascontiguousarray(xyz, dtype=np.float64)
     if fastgeom.enabled():
-        # The same loop in C, with the same distance arithmetic (one call instead of n steps).
-        return fastgeom.fps(points, sq[:, 0], n)
-    ones = np.ones((total, 1))
-    columns = np.ascontiguousarray(np.concatenate([-2.0 * points, ones, sq], axis=1).T)
-    rows = np.concatenate([points, sq, ones], axis=1)
+        return fastgeom.fps(points, n)
+    axes = np.ascontiguousarray(points.T)
+    diff = np.empty_like(axes)
     min_dist = np.full(total, np.inf)
     dist = np.empty(total)
     chosen = np.empty(n, dtype=np.int64)
     current = 0
     for i in range(n):
         chosen[i] = current
-        np.dot(rows[current], columns, out=dist)
+        np.subtract(axes, points[current][:, None], out=diff)
+        np.multiply(diff, diff, out=diff)
+        np.add(diff[0], diff[1], out=dist)
+        np.add(dist, diff[2], out=dist)
         np.minimum(min_dist, dist, out=min_dist)
         current = int(min_dist.argmax())
     return chosen

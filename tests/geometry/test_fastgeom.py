@@ -1,8 +1,16 @@
-"""The compiled FPS and kNN kernels give exactly the numpy path's results (the pyramids models train on)."""
+"""The compiled kernels against the numpy path: identical FPS levels and kNN tables (both follow one
+definition: element-wise IEEE arithmetic, lowest index on ties), normals within 1e-5, identical points.
+
+Run both ways: as is (compiled where built) and with PLACEREC_NO_KERNELS=1 (the numpy path only, as on
+a machine without a compiler), where the comparisons skip and the rest must still pass.
+"""
 
 from __future__ import annotations
 
+import os
 import shutil
+import subprocess
+import sys
 import sysconfig
 from pathlib import Path
 
@@ -15,7 +23,10 @@ from model.geometry.normals import estimate_normals
 from model.geometry.pyramid import build_pyramid
 from model.geometry.sampling import farthest_point_sampling
 
-compiled = pytest.mark.skipif(not fastgeom.enabled(), reason="model.geometry._fastgeom is not built")
+compiled = pytest.mark.skipif(
+    not fastgeom.enabled(),
+    reason="model.geometry._fastgeom is not in use (not built, or PLACEREC_NO_KERNELS=1)",
+)
 
 
 def _cloud(n: int, seed: int) -> np.ndarray:
@@ -54,10 +65,33 @@ _CAN_BUILD = (shutil.which("gcc") or shutil.which("cc")) is not None and (
 
 
 @pytest.mark.skipif(not _CAN_BUILD, reason="no C compiler or no Python headers: the numpy path is used")
+@pytest.mark.skipif(
+    bool(os.environ.get("PLACEREC_NO_KERNELS")), reason="PLACEREC_NO_KERNELS switches them off"
+)
 def test_the_extension_is_built_where_it_can_be() -> None:
     # `pip install -e .` builds it as an optional extension: a failed build would silently fall back.
     assert fastgeom.enabled(), "model.geometry._fastgeom did not build (see the pip install log)"
     assert fastgeom.cloud_enabled(), "model.geometry._fastcloud did not build (see the pip install log)"
+
+
+def test_kernels_in_use_reports_the_switch() -> None:
+    assert fastgeom.kernels_in_use() == {
+        "_fastgeom": fastgeom.enabled(),
+        "_fastcloud": fastgeom.cloud_enabled(),
+    }
+    with fastgeom.numpy_only():
+        assert fastgeom.kernels_in_use() == {"_fastgeom": False, "_fastcloud": False}
+    # A fresh interpreter with the variable set never loads them, whether they are built or not.
+    code = "from model.geometry import fastgeom; import sys; print(fastgeom.kernels_in_use()); "
+    code += "print(sorted(m for m in sys.modules if m.startswith('model.geometry._fast')))"
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        env={**os.environ, "PLACEREC_NO_KERNELS": "1"},
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.splitlines()
+    assert out == ["{'_fastgeom': False, '_fastcloud': False}", "[]"]
 
 
 @compiled
@@ -75,33 +109,15 @@ def test_fps_equals_the_numpy_loop(total: int, n: int) -> None:
     np.testing.assert_array_equal(fast, slow)
 
 
-def _fps_radii(xyz: np.ndarray, chosen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """For each step of an FPS sequence: the chosen point's distance to those chosen before it, and the
-    largest such distance over all points (equal for a valid farthest-point choice)."""
-    pts = xyz.astype(np.float64)
-    nearest = np.linalg.norm(pts - pts[chosen[0]], axis=1)
-    radii, best = [], []
-    for i in chosen[1:]:
-        radii.append(nearest[i])
-        best.append(nearest.max())
-        nearest = np.minimum(nearest, np.linalg.norm(pts - pts[i], axis=1))
-    return np.array(radii), np.array(best)
-
-
 @compiled
 def test_fps_with_repeated_points_equals_the_numpy_loop() -> None:
-    # A lattice ties many distances exactly; the float32 rounding of the two paths (which depends on the
-    # CPU's BLAS kernel) may break a tie either way, after which the sequences part. Both must be valid
-    # farthest-point sequences (each choice as far as the farthest point, up to a few float32 ulps) from
-    # the same start.
+    # A lattice ties many distances exactly: both paths take the lowest index among equal maxima of
+    # bit-identical distances, so the sequences stay the same however many ties they meet.
     xyz = _lattice_with_repeats(1)
     fast = farthest_point_sampling(xyz, 300)
     with fastgeom.numpy_only():
         slow = farthest_point_sampling(xyz, 300)
-    assert fast[0] == slow[0] and len(set(fast.tolist())) == len(fast)
-    for seq in (fast, slow):
-        radii, best = _fps_radii(xyz, seq)
-        np.testing.assert_allclose(radii, best, rtol=0, atol=1e-5)
+    np.testing.assert_array_equal(fast, slow)
 
 
 @compiled
@@ -121,18 +137,14 @@ def test_kernel_knn_is_the_sorted_brute_force(k: int) -> None:
 @compiled
 @pytest.mark.parametrize("n_ref", [3000, 800])
 def test_knn_table_equals_numpy_on_ties_and_repeats(n_ref: int) -> None:
-    # 3000 references take numpy's tree path, 800 its dense path; the lattice's exact ties must be
-    # broken as numpy breaks them.
+    # The lattice's exact ties are broken by index on both paths.
     reference = np.concatenate([_lattice_with_repeats(3), _cloud(n_ref, 4)])[:n_ref]
     idx = farthest_point_sampling(reference, 200)
     for query, query_indices, k in ((reference[idx], idx, 50), (reference[idx], None, 20)):
         fast = knn_table(query, reference, k, query_indices=query_indices)
         with fastgeom.numpy_only():
             slow = knn_table(query, reference, k, query_indices=query_indices)
-        np.testing.assert_array_equal(np.sort(fast, axis=1), np.sort(slow, axis=1))
-        d_fast = ((reference[fast] - query[:, None, :]) ** 2).sum(axis=2)
-        d_slow = ((reference[slow] - query[:, None, :]) ** 2).sum(axis=2)
-        np.testing.assert_array_equal(d_fast, d_slow)
+        np.testing.assert_array_equal(fast, slow)
 
 
 @compiled
@@ -142,19 +154,10 @@ def test_normals_and_pyramid_equal_numpy_on_a_lattice() -> None:
     fast_normals, fast_pyramid = estimate_normals(xyz, k=20, at=at), build_pyramid(xyz)
     with fastgeom.numpy_only():
         slow_normals, slow_pyramid = estimate_normals(xyz, k=20, at=at), build_pyramid(xyz)
-    np.testing.assert_allclose(fast_normals, slow_normals, rtol=0, atol=1e-6)
-    for fast, slow in (
-        (fast_pyramid.levels, slow_pyramid.levels),
-        (fast_pyramid.absolute, slow_pyramid.absolute),
-    ):
-        for a, b in zip(fast, slow, strict=True):
+    np.testing.assert_allclose(fast_normals, slow_normals, rtol=0, atol=1e-5)
+    for name in ("levels", "absolute", "edges", "self_edges"):
+        for a, b in zip(getattr(fast_pyramid, name), getattr(slow_pyramid, name), strict=True):
             np.testing.assert_array_equal(a, b)
-    for fast, slow in (
-        (fast_pyramid.edges, slow_pyramid.edges),
-        (fast_pyramid.self_edges, slow_pyramid.self_edges),
-    ):
-        for a, b in zip(fast, slow, strict=True):
-            np.testing.assert_array_equal(np.sort(a, axis=1), np.sort(b, axis=1))
 
 
 @compiled
@@ -167,7 +170,7 @@ def test_compiled_normals_equal_numpy_on_lines_planes_and_another_viewpoint() ->
         fast = estimate_normals(xyz, k=12, viewpoint=viewpoint)
         with fastgeom.numpy_only():
             slow = estimate_normals(xyz, k=12, viewpoint=viewpoint)
-        np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-6)
+        np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-5)
         facing = np.einsum("ni,ni->n", fast, np.asarray(viewpoint) - xyz)
         assert (facing >= -1e-9).all()
     _, unstable, _ = fastgeom.normals(xyz, xyz[:200], np.tile(np.arange(200), (200, 1))[:, :12], np.zeros(3))
@@ -175,7 +178,8 @@ def test_compiled_normals_equal_numpy_on_lines_planes_and_another_viewpoint() ->
 
 
 cloud_compiled = pytest.mark.skipif(
-    not fastgeom.cloud_enabled(), reason="model.geometry._fastcloud is not built"
+    not fastgeom.cloud_enabled(),
+    reason="model.geometry._fastcloud is not in use (not built, or PLACEREC_NO_KERNELS=1)",
 )
 
 

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from contextlib import nullcontext
+
 import numpy as np
 import pytest
 
+from model.geometry import fastgeom
 from model.geometry.errors import GeometryError
-from model.geometry.knn import knn_table
+from model.geometry.knn import knn_table, nearest
 
 
 def _brute(query: np.ndarray, reference: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -16,7 +19,6 @@ def _brute(query: np.ndarray, reference: np.ndarray, k: int) -> tuple[np.ndarray
     return order, np.take_along_axis(d, order, axis=1)
 
 
-# (800, 3000) exercises the k-d tree path, the others the dense path.
 @pytest.mark.parametrize(("m", "n", "k"), [(800, 3000, 98), (300, 800, 50), (100, 300, 20), (20, 40, 10)])
 def test_matches_brute_force_self_dropped(m: int, n: int, k: int) -> None:
     rng = np.random.default_rng(m + n)
@@ -66,34 +68,49 @@ def _tied_cloud(n: int, seed: int) -> np.ndarray:
     return np.concatenate([grid, grid[: n // 3]])
 
 
-# (800, 3000) is the tree path, (800, 800) the dense path; grids and random clouds, with and without
-# query_indices, compiled kernels and numpy alike.
+def _by_key(query: np.ndarray, reference: np.ndarray, k: int, skip: np.ndarray | None) -> np.ndarray:
+    """The defining order, by brute force: the k first by (((dx^2 + dy^2) + dz^2), index)."""
+    diff = reference[None, :, :] - query[:, None, :]
+    dist = (diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1]) + diff[..., 2] * diff[..., 2]
+    if skip is not None:
+        dist[np.arange(len(query)), skip] = np.inf
+    index = np.arange(reference.shape[0])
+    return np.stack([np.lexsort((index, row))[:k] for row in dist])
+
+
 @pytest.mark.parametrize(("m", "n"), [(800, 3000), (800, 800), (300, 800)])
 @pytest.mark.parametrize("tied", [False, True])
 @pytest.mark.parametrize("own", [False, True])
-def test_prefix_of_is_the_full_tables_first_columns(m: int, n: int, tied: bool, own: bool) -> None:
-    from model.geometry import fastgeom
-
+def test_both_paths_give_the_defining_order_and_narrow_tables_are_prefixes(
+    m: int, n: int, tied: bool, own: bool
+) -> None:
+    # Grids with repeats tie distances exactly everywhere: the compiled kernel and numpy must still give
+    # the same table, the (distance, index) order, so a narrow table is the wide one's first columns.
     rng = np.random.default_rng(m + n)
     reference = _tied_cloud(n, n) if tied else rng.normal(size=(n, 3)) * [1.0, 1.0, 0.1]
     query_idx = rng.choice(n, size=m, replace=False)
     indices = query_idx if own else None
-    # The compiled and numpy tables may order exactly equidistant neighbours differently; each path's
-    # narrow table is its own full table's prefix.
+    query = reference[query_idx]
+    want = _by_key(query, reference, 99, query_idx) if own else _by_key(query, reference, 99, None)[:, 1:]
+    tables = {}
     for numpy_only in (False, True):
-        with fastgeom.numpy_only() if numpy_only else _nothing():
-            full = knn_table(reference[query_idx], reference, 98, query_indices=indices)
-            narrow = knn_table(reference[query_idx], reference, 16, query_indices=indices, prefix_of=98)
-            same = knn_table(reference[query_idx], reference, 98, indices, prefix_of=98)
+        with fastgeom.numpy_only() if numpy_only else nullcontext():
+            full = knn_table(query, reference, 98, query_indices=indices)
+            narrow = knn_table(query, reference, 16, query_indices=indices)
         assert narrow.shape == (m, 16) and narrow.flags.c_contiguous
-        assert np.array_equal(narrow, full[:, :16]) and np.array_equal(same, full)
-    with pytest.raises(GeometryError, match="prefix_of"):
-        knn_table(reference[query_idx], reference, 16, indices, prefix_of=8)
+        np.testing.assert_array_equal(full, want[:, :98])
+        np.testing.assert_array_equal(narrow, full[:, :16])
+        tables[numpy_only] = full
+    np.testing.assert_array_equal(tables[False], tables[True])
 
 
-class _nothing:
-    def __enter__(self) -> None:
-        return None
-
-    def __exit__(self, *exc: object) -> None:
-        return None
+def test_nearest_on_exact_ties_at_the_boundary_is_the_defining_order_in_numpy() -> None:
+    # Every query has many references at exactly its k-th distance (a cube's corners and faces): the
+    # k-d tree's candidates alone cannot decide which ones are kept, the radius completion must.
+    grid = np.stack(np.meshgrid(*[np.arange(-3, 4)] * 3, indexing="ij"), -1).reshape(-1, 3) * 0.25
+    query = np.zeros((1, 3)) + [[0.0, 0.0, 0.0]]
+    with fastgeom.numpy_only():
+        for k in (1, 7, 8, 19, 27):
+            nbr, dist = nearest(query, grid, k)
+            np.testing.assert_array_equal(nbr, _by_key(query, grid, k, None))
+            assert (np.diff(dist, axis=1) >= 0).all()
