@@ -61,7 +61,7 @@ from index.lance_errors import lance_errors
 from index.locks import WRITER_LOCK, LockGone, exclusive_lock
 from index.manifest import MANIFEST_NAME, Manifest, VersionEntry, load_manifest, save_manifest
 from index.names import validate_frame_id
-from index.records import FrameRecord, Keypoints, normalize_batch
+from index.records import FrameRecord, Keypoints, normalize_record, require_unique_ids
 from index.schema import CENTRES_COLUMNS, bad_rows, digest_groups, fixed_to_numpy, records_to_table
 from index.verify import (
     RECORDS_DIR,
@@ -267,14 +267,25 @@ class Map:
         return self.version
 
     # writes --------------------------------------------------------------------------------------
-    def add_frames(self, records: Sequence[FrameRecord], *, tag: str | None = None) -> int:
+    def validate(self, record: FrameRecord) -> FrameRecord:
+        """`record` as this map stores it (canonical dtypes), or `InvalidRecord` / `ModelMismatch` naming
+        the field: the check `add_frames` makes, for a caller that rejects bad records one at a time."""
+        return normalize_record(record, self.config, self.name)
+
+    def add_frames(
+        self, records: Sequence[FrameRecord], *, tag: str | None = None, validated: bool = False
+    ) -> int:
         """Store a batch of frames as one new version and return it (once durable).
 
         Idempotent by frame id: a frame id already in the map is replaced by the new record (with a
         new FAISS key). The batch is all-or-nothing. Raises `InvalidRecord` / `ModelMismatch` before
         anything is written. An empty batch commits nothing and returns the current version.
+        `validated`: every record is what `validate` returned for it on this map, so it is not checked
+        again (the service validates frame by frame, to reject a bad frame alone).
         """
-        batch = normalize_batch(list(records), self.config, self.name)
+        batch = list(records) if validated else [self.validate(r) for r in records]
+        # Also for validated records: one version naming a frame id twice would be a corrupt map.
+        require_unique_ids(batch)
         if not batch:
             return self.version
         with self._writing() as manifest:

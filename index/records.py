@@ -246,14 +246,10 @@ def normalize_record(record: object, config: MapConfig, map_name: str) -> FrameR
     )
 
 
-def normalize_batch(records: list[FrameRecord], config: MapConfig, map_name: str) -> list[FrameRecord]:
-    """`normalize_record` over a batch, which must not name a frame id twice."""
+def require_unique_ids(records: list[FrameRecord]) -> None:
+    """Raise `InvalidRecord` when a batch names a frame id twice (one version holds each id once)."""
     seen: set[str] = set()
-    out = []
     for record in records:
-        normalized = normalize_record(record, config, map_name)
-        if normalized.frame_id in seen:
-            raise InvalidRecord(normalized.frame_id, "frame_id", "appears twice in one batch")
-        seen.add(normalized.frame_id)
-        out.append(normalized)
-    return out
+        if record.frame_id in seen:
+            raise InvalidRecord(record.frame_id, "frame_id", "appears twice in one batch")
+        seen.add(record.frame_id)

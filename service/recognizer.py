@@ -34,15 +34,16 @@ import numpy as np
 
 from index import FrameRecord, Keypoints, Map, MapConfig, MapStore, MapView, OpenOptions, StoreError
 from index import Intrinsics as RecordIntrinsics
-from index.records import normalize_record
 from index.view import Centres, Geometry
 from model.geometry.errors import GeometryError, TooLittleGeometryError
+from model.geometry.fastgeom import kernels_in_use
 from model.geometry.frame import Intrinsics, RGBDFrame
 from model.geometry.preprocess import NetworkInput, preprocess_frame, preprocess_points
 from model.geometry.registration import RejectionConfig
 from model.geometry.registration.keypoint_pose import KeypointCandidate
 from model.geometry.registration.keypoints import ORB_BYTES, FrameKeypoints, frame_keypoints
 from model.ranking import final_scores
+from service import map_overview
 from service.decode import DecodeLimits, decode_frame
 from service.errors import FailedPrecondition, InvalidInput, ServiceError, TooLarge, Unavailable
 from service.frames import DecodedPoints, FrameInput
@@ -258,6 +259,7 @@ class Recognizer:
         pose_step = pose_step_for(runtime, settings)
         recognizer = cls(runtime, store, RecognizerConfig.from_settings(settings), metrics, pose_step)
         log.info("values in force: %s", recognizer.in_force())
+        log.info("compiled kernels in use: %s", kernels_in_use())
         for name in store.list_maps():
             try:
                 recognizer._map(name)
@@ -313,6 +315,7 @@ class Recognizer:
                 del self._opening[map_id]
             opening.set()
         self.metrics.set_map_size(map_id, m.frame_count)
+        map_overview.warm(m.snapshot())  # the viewer's reads, in the background
         return m
 
     def _forget(self, map_id: str, m: Map) -> None:
@@ -517,6 +520,13 @@ class Recognizer:
                     out.append(exc)
             return out
 
+    def check_frame_count(self, count: int) -> None:
+        """Raise TooLarge when one ingest request holds more than `max_frames_per_request` frames."""
+        if count > self.config.max_frames_per_request:
+            raise TooLarge(
+                f"{count} frames in one request, the limit is {self.config.max_frames_per_request}", "frames"
+            )
+
     def ingest(
         self, map_id: str, frames: list[FrameInput], check: Callable[[str], None] | None = None
     ) -> IngestResult:
@@ -527,11 +537,7 @@ class Recognizer:
         runs before every stage (a transport's deadline: what it raises ends the request, nothing is
         written unless the store stage had begun).
         """
-        if len(frames) > self.config.max_frames_per_request:
-            raise TooLarge(
-                f"{len(frames)} frames in one request, the limit is {self.config.max_frames_per_request}",
-                "frames",
-            )
+        self.check_frame_count(len(frames))
         m = self._serving_map(map_id)
         watch = _Stopwatch(check)
         outcomes: list[IngestOutcome | None] = [None] * len(frames)
@@ -543,6 +549,7 @@ class Recognizer:
             try:
                 with watch.stage("decode"):
                     decoded = decode_frame(frame, self.config.limits, need_pose=True, executor=self._helpers)
+                # Here, not only in the store (which refuses the whole batch): the repeat alone is rejected.
                 if decoded.frame_id in seen:
                     raise InvalidInput(
                         f"frame_id {decoded.frame_id!r} appears twice in this request", "frame_id"
@@ -570,7 +577,7 @@ class Recognizer:
                 if isinstance(emb, ServiceError):
                     raise emb
                 try:
-                    record = normalize_record(self._record(header, net, emb, keypoints), m.config, m.name)
+                    record = m.validate(self._record(header, net, emb, keypoints))
                 except StoreError as exc:
                     raise service_error(exc) from exc
             except _FRAME_ERRORS as exc:
@@ -579,7 +586,7 @@ class Recognizer:
             records.append(record)
             slots.append(i)
         with watch.stage("store"), _store_errors():
-            version = m.add_frames(records)
+            version = m.add_frames(records, validated=True)  # each one by m.validate above
         for slot, record in zip(slots, records, strict=True):
             # decode_frame projected the pose onto SO(3); the outcome says by how much.
             given = np.asarray(frames[slot].pose, dtype=np.float64).reshape(4, 4)
@@ -807,13 +814,18 @@ class Recognizer:
 
     # health --------------------------------------------------------------------------------------
     def check_ready(self) -> dict[str, object]:
-        """What /readyz reports: the model fingerprint, the values in force and the open maps. Raises
-        Unavailable if closed."""
+        """What /readyz reports: the model fingerprint, the values in force, which compiled kernels of
+        model.geometry run (False: its numpy path) and the open maps. Raises Unavailable if closed."""
         with self._lock:
             names = sorted(self._maps)
         if self._closed:
             raise Unavailable("the service is shutting down")
-        return {"model_fingerprint": self.fingerprint, "in_force": self.in_force(), "maps": names}
+        return {
+            "model_fingerprint": self.fingerprint,
+            "in_force": self.in_force(),
+            "compiled_kernels": kernels_in_use(),
+            "maps": names,
+        }
 
     def in_force(self) -> dict[str, object]:
         """The ranking and pose values this recognizer answers with and where each came from: the model

@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Request
 from starlette.convertors import PathConvertor, register_url_convertor
 
-from service.errors import InvalidInput, TooLarge
+from service.errors import InvalidInput
 from service.rest.context import Ctx
 from service.rest.convert import frame_input, frame_out, ingest_out
 from service.rest.models import DeletedOut, FrameOut, IngestOut, IngestRequest
@@ -35,9 +35,8 @@ async def ingest_frames(map_id: str, body: IngestRequest, request: Request, ctx:
     `errors` list every frame's reason. A frame id already in the map is replaced.
     """
     recognizer = ctx.require_recognizer()
-    limit = ctx.settings.max_frames_per_request
-    if len(body.frames) > limit:
-        raise TooLarge(f"{len(body.frames)} frames in one request, the limit is {limit}", "frames")
+    # Before base64 decoding, and on every frame sent: ingest sees only the frames that decoded.
+    recognizer.check_frame_count(len(body.frames))
     deadline = ctx.work_deadline()
 
     def run() -> IngestOut:

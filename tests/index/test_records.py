@@ -70,6 +70,17 @@ def test_duplicate_id_in_one_batch_is_rejected(tiny_map: Map) -> None:
         tiny_map.add_frames([make_record("d"), make_record("d", generation=1)])
 
 
+def test_validated_records_are_stored_as_validated_and_still_unique(tiny_map: Map) -> None:
+    record = tiny_map.validate(make_record("v"))
+    assert record.points.dtype == np.float16 and record.pose.dtype == np.float64
+    with pytest.raises(InvalidRecord, match="twice"):  # the store's own invariant, validated or not
+        tiny_map.add_frames([record, tiny_map.validate(make_record("v", generation=1))], validated=True)
+    version = tiny_map.add_frames([record], validated=True)
+    assert tiny_map.snapshot().version == version and "v" in tiny_map.snapshot()
+    with pytest.raises(InvalidRecord, match="control characters"):
+        tiny_map.validate(make_record("tab\tid"))
+
+
 def test_a_record_without_points_or_timestamp_is_fine(tiny_map: Map) -> None:
     record = dataclasses.replace(make_record("bare", n_points=0), timestamp=None)
     tiny_map.add_frames([record])

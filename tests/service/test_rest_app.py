@@ -96,6 +96,7 @@ def test_a_bad_frame_is_rejected_alone_and_named(client) -> None:
     assert [f["stored"] for f in frames] == [True, False, False, False]
     assert [f["field"] for f in frames[1:]] == ["pose", "depth", "frame_id"]
     assert "rigid" in frames[1]["error"]
+    assert "twice" in frames[3]["error"]
     assert client.get("/v1/maps/office").json()["frame_count"] == 1
 
 

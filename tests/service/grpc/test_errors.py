@@ -104,8 +104,9 @@ def test_bad_frames_are_rejected_per_frame_and_store_nothing(admin, errors_map) 
     nan_pose = corner_frame("nan-pose")
     nan_pose.pose[3] = math.nan
     no_pose = corner_frame("no-pose", pose=False)
+    bad_id = corner_frame("tab\tid")  # refused by the store's record check (Map.validate), frame by frame
     reply = admin.stub.IngestFrames(
-        iter([pb.IngestFramesRequest(map_id="errs", frames=[non_rigid, nan_pose, no_pose])]),
+        iter([pb.IngestFramesRequest(map_id="errs", frames=[non_rigid, nan_pose, no_pose, bad_id])]),
         metadata=admin.metadata,
         timeout=120,
     )
@@ -114,8 +115,10 @@ def test_bad_frames_are_rejected_per_frame_and_store_nothing(admin, errors_map) 
         ("skewed", False, "pose"),
         ("nan-pose", False, "pose"),
         ("no-pose", False, "pose"),
+        ("tab\tid", False, "frame_id"),
     ]
     assert all(o.error for o in reply.outcomes)
+    assert "control characters" in reply.outcomes[3].error
     assert _map_now(admin).frame_count == before.frame_count
 
 
