@@ -66,14 +66,13 @@ def in_process(store: Path, commits: int) -> dict:
     wall and CPU milliseconds (CPU time of the process, all threads: what the reads cost on a machine
     that other work is not slowing down)."""
     from index import MapStore
-    from service.map_overview import cloud_of, trajectory_of
-    from service.rest.routes_viewer import _page_json
+    from service.map_overview import cloud_of, page_json, trajectory_of
 
     def run(view) -> dict[str, tuple[float, float]]:
         out = {}
         for name, read in (
-            ("trajectory_1000", lambda: _page_json(MAP, trajectory_of(view), 0, 1000)),
-            ("trajectory_10000", lambda: _page_json(MAP, trajectory_of(view), 0, 10_000)),
+            ("trajectory_1000", lambda: page_json(MAP, trajectory_of(view), 0, 1000)),
+            ("trajectory_10000", lambda: page_json(MAP, trajectory_of(view), 0, 10_000)),
             ("cloud_50000", lambda: cloud_of(view, 50_000).to_bytes()),
         ):
             wall, cpu = time.perf_counter(), time.process_time()

@@ -1,42 +1,68 @@
 """What a viewer draws of one map version: the camera trajectory and a subsampled cloud in map coordinates.
 
-Both derive from an immutable `MapView`, so each is computed once per version and kept while that view
-lives (weak-keyed: a commit swaps the map's view and the old entries go with it). Reading the
-trajectory is one scan of the pose and timestamp columns; the cloud reads the stored points of at most
-`MAX_CLOUD_FRAMES` frames spread evenly along the trajectory, so both stay cheap on large maps.
+Both derive from an immutable `MapView` and are kept per view while that view lives (weak-keyed: a
+commit swaps the map's view and the old entries go with it). What they are made of is kept per map
+across versions, by record key (`index.pose_rows`: under one map identity a key names one record
+for ever): each frame's pose and timestamp and their JSON, and the points each sampled frame gives the
+cloud. A new version therefore reads only the rows it added (a take of the key, timestamp and pose
+columns) and the points of the frames newly sampled, and re-encodes nothing it already encoded; what
+the per-map state holds is exactly the frames of the last version asked for, so it stays the size of
+the map (about 3x the trajectory's JSON) plus `MAX_CLOUD_FRAMES` frames' samples per budget kept.
+
+`warm(view)` computes both for a map just opened, on a background thread, so the first request finds
+them ready (or waits for that one computation instead of doing it again).
 """
 
 from __future__ import annotations
 
+import hashlib
+import logging
 import math
+import queue
 import threading
 import weakref
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
+import pydantic_core
 
 from index import MapView
+from index.pose_rows import map_identity, poses_at
 
-# Frames whose stored points the cloud reads: ~54 KB each (3000 points x 9 float16), read and digest-
-# checked again after every commit, so their number bounds the cost whatever the map's size (see
-# docs/viewer.md for the figures); a larger budget takes more points of the same frames. Neighbouring
-# frames of a trajectory see much the same surfaces, so a few dozen spread along it show what it saw.
+log = logging.getLogger(__name__)
+
+# Frames whose stored points the cloud reads: ~54 KB each (3000 points x 9 float16), digest-checked when
+# first read; their number bounds the cost whatever the map's size (see docs/viewer.md for the figures);
+# a larger budget takes more points of the same frames. Neighbouring frames of a trajectory see much the
+# same surfaces, so a few dozen spread along it show what it saw.
 MAX_CLOUD_FRAMES = 32
-# Budgets cached per view: a viewer asks for one or two.
+# The point budget the viewer page asks for (and the cloud endpoint's default): warmed at open.
+VIEWER_CLOUD_POINTS = 50_000
+# Budgets cached per view and per map: a viewer asks for one or two.
 _BUDGETS_KEPT = 4
+# Serialised pages per trajectory: a viewer walking a map asks for the same pages again.
+_PAGES_KEPT = 16
+# Maps whose per-frame state is kept (least recently read dropped first).
+_MAPS_KEPT = 16
 
 
 @dataclass(frozen=True, eq=False)
 class Trajectory:
     """Every frame of one version, ordered by timestamp (frames without one last, by id).
 
-    poses [N x 16] float64, row-major 4x4 camera->map, metres, OpenCV camera axes.
+    poses [N x 16] float64, row-major 4x4 camera->map, metres, OpenCV camera axes; keys [N] int64 the
+    records' keys. The `*_json` arrays [N] (object) hold each frame's id, pose and timestamp as JSON.
     """
 
     version: int
     frame_ids: tuple[str, ...]
     poses: np.ndarray
     timestamps: tuple[float | None, ...]
+    keys: np.ndarray
+    id_json: np.ndarray
+    pose_json: np.ndarray
+    stamp_json: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -53,9 +79,114 @@ class MapCloud:
         return self.xyz.astype("<f4", copy=False).tobytes() + self.rgb.tobytes()
 
 
+def _json(value: object) -> bytes:
+    # What pydantic's model_dump_json writes for the same values (NaN/inf as null, no spaces).
+    return pydantic_core.to_json(value, inf_nan_mode="null")
+
+
+def _objects(items: list) -> np.ndarray:
+    out = np.empty(len(items), dtype=object)
+    out[:] = items
+    return out
+
+
+class _MapFrames:
+    """One map's frames of the last version read, sorted by key, with their pose, timestamp and JSON;
+    and the cloud samples of the frames last sampled, per share of the budget."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.keys = np.zeros(0, dtype=np.int64)
+        self.ids = np.zeros(0, dtype=str)
+        self.poses = np.zeros((0, 16))
+        self.stamps = _objects([])
+        self.id_json = _objects([])
+        self.pose_json = _objects([])
+        self.stamp_json = _objects([])
+        self.samples: OrderedDict[int, dict[int, tuple[np.ndarray, np.ndarray]]] = OrderedDict()
+
+    def trajectory(self, view: MapView) -> Trajectory:
+        """`view`'s trajectory, reading only the rows not held; the state then holds exactly `view`'s."""
+        keys = view.rows.keys  # storage order
+        at = np.minimum(np.searchsorted(self.keys, keys), max(len(self.keys) - 1, 0))
+        held = self.keys[at] == keys if len(self.keys) else np.zeros(len(keys), dtype=bool)
+        new = np.flatnonzero(~held)
+        old = at[held]
+        ids = np.empty(len(keys), dtype=object)
+        poses = np.empty((len(keys), 16))
+        stamps = np.empty(len(keys), dtype=object)
+        id_json, pose_json, stamp_json = (np.empty(len(keys), dtype=object) for _ in range(3))
+        if len(old):
+            ids[held] = self.ids[old]
+            poses[held] = self.poses[old]
+            stamps[held] = self.stamps[old]
+            id_json[held] = self.id_json[old]
+            pose_json[held] = self.pose_json[old]
+            stamp_json[held] = self.stamp_json[old]
+        if len(new):
+            read_poses, read_stamps = poses_at(view, new)
+            flat = read_poses.reshape(-1, 16)
+            new_ids = [view.rows.frame_ids[i] for i in new.tolist()]
+            ids[new] = new_ids
+            poses[new] = flat
+            stamps[new] = read_stamps
+            id_json[new] = [_json(f) for f in new_ids]
+            # A list of lists of numbers: its rows split at "],[" (no number contains a bracket or comma).
+            pose_json[new] = [b"[" + row + b"]" for row in _json(flat.tolist())[2:-2].split(b"],[")]
+            stamp_json[new] = _json(list(read_stamps))[1:-1].split(b",")
+        id_array = ids.astype(str) if len(keys) else np.zeros(0, dtype=str)
+        missing = np.fromiter((t is None for t in stamps), dtype=bool, count=len(keys))
+        times = np.fromiter((t or 0.0 for t in stamps), dtype=np.float64, count=len(keys))
+        by_key = np.argsort(keys, kind="stable")
+        self.keys = keys[by_key]
+        self.ids = id_array[by_key]
+        self.poses = poses[by_key]
+        self.stamps = stamps[by_key]
+        self.id_json, self.pose_json, self.stamp_json = (a[by_key] for a in (id_json, pose_json, stamp_json))
+        order = np.lexsort((id_array, times, missing))
+        ordered = np.ascontiguousarray(poses[order])
+        ordered.setflags(write=False)
+        return Trajectory(
+            version=view.version,
+            frame_ids=tuple(id_array[order].tolist()),
+            poses=ordered,
+            timestamps=tuple(stamps[order].tolist()),
+            keys=keys[order],
+            id_json=id_json[order],
+            pose_json=pose_json[order],
+            stamp_json=stamp_json[order],
+        )
+
+    def samples_of(
+        self, share: int, keys: list[int]
+    ) -> tuple[dict[int, tuple[np.ndarray, np.ndarray]], set[int]]:
+        """The cached samples of `keys` at `share` points a frame, and the keys not cached (a set)."""
+        cached = self.samples.get(share, {})
+        return {k: cached[k] for k in keys if k in cached}, {k for k in keys if k not in cached}
+
+    def keep_samples(self, share: int, samples: dict[int, tuple[np.ndarray, np.ndarray]]) -> None:
+        """Hold `samples` (the frames sampled last) for `share`, replacing what was held for it."""
+        self.samples.pop(share, None)
+        self.samples[share] = samples
+        while len(self.samples) > _BUDGETS_KEPT:
+            self.samples.popitem(last=False)
+
+
 _lock = threading.Lock()
+_maps: OrderedDict[str, _MapFrames] = OrderedDict()
 _trajectories: weakref.WeakKeyDictionary[MapView, Trajectory] = weakref.WeakKeyDictionary()
 _clouds: weakref.WeakKeyDictionary[MapView, dict[int, MapCloud]] = weakref.WeakKeyDictionary()
+_pages: weakref.WeakKeyDictionary[Trajectory, dict[tuple[str, int, int], bytes]] = weakref.WeakKeyDictionary()
+
+
+def _frames_of(view: MapView) -> _MapFrames:
+    identity = map_identity(view)
+    with _lock:
+        frames = _maps.pop(identity, None) or _MapFrames()
+        _maps[identity] = frames
+        while len(_maps) > _MAPS_KEPT:
+            _maps.popitem(last=False)
+    return frames
 
 
 def trajectory_of(view: MapView) -> Trajectory:
@@ -64,22 +195,64 @@ def trajectory_of(view: MapView) -> Trajectory:
         cached = _trajectories.get(view)
     if cached is not None:
         return cached
-    poses = view.all_poses()
-    missing = np.fromiter((t is None for t in poses.timestamps), dtype=bool, count=len(poses.timestamps))
-    stamps = np.fromiter((t or 0.0 for t in poses.timestamps), dtype=np.float64, count=len(poses.timestamps))
-    ids = np.asarray(poses.frame_ids, dtype=str) if poses.frame_ids else np.zeros(0, dtype=str)
-    order = np.lexsort((ids, stamps, missing))
-    flat = np.ascontiguousarray(poses.poses.reshape(-1, 16)[order])
-    flat.setflags(write=False)
-    out = Trajectory(
-        version=view.version,
-        frame_ids=tuple(poses.frame_ids[i] for i in order),
-        poses=flat,
-        timestamps=tuple(poses.timestamps[i] for i in order),
+    frames = _frames_of(view)
+    with frames.lock:  # one computation per map at a time: a second caller finds the first's result
+        with _lock:
+            cached = _trajectories.get(view)
+        if cached is not None:
+            return cached
+        out = frames.trajectory(view)
+        with _lock:
+            _trajectories[view] = out
+    return out
+
+
+def page_json(map_id: str, trajectory: Trajectory, offset: int, limit: int) -> bytes:
+    """The JSON of one trajectory page (the REST `TrajectoryPage`: map_id, map_version, total, offset,
+    next_offset, frame_ids, poses, timestamps), joined from the frames' JSON; cached per trajectory."""
+    key = (map_id, offset, limit)
+    with _lock:
+        cached = _pages.get(trajectory, {}).get(key)
+    if cached is not None:
+        return cached
+    total = len(trajectory.frame_ids)
+    end = min(total, offset + limit)
+    head = _json(
+        {
+            "map_id": map_id,
+            "map_version": trajectory.version,
+            "total": total,
+            "offset": offset,
+            "next_offset": end if end < total else None,
+        }
+    )
+    body = b"".join(
+        (
+            head[:-1],
+            b',"frame_ids":[',
+            b",".join(trajectory.id_json[offset:end].tolist()),
+            b'],"poses":[',
+            b",".join(trajectory.pose_json[offset:end].tolist()),
+            b'],"timestamps":[',
+            b",".join(trajectory.stamp_json[offset:end].tolist()),
+            b"]}",
+        )
     )
     with _lock:
-        _trajectories[view] = out
-    return out
+        kept = _pages.setdefault(trajectory, {})
+        if len(kept) >= _PAGES_KEPT:
+            kept.pop(next(iter(kept)))
+        kept[key] = body
+    return body
+
+
+def _sample(pose: np.ndarray, points: np.ndarray, share: int) -> tuple[np.ndarray, np.ndarray]:
+    """An evenly strided `share` of one frame's stored points (finite ones), in map coordinates."""
+    step = max(1, len(points) // share)
+    sample = np.asarray(points[::step][:share], dtype=np.float32)
+    sample = sample[np.isfinite(sample).all(axis=1)]
+    xyz = sample[:, :3] @ pose[:3, :3].T.astype(np.float32) + pose[:3, 3].astype(np.float32)
+    return xyz, np.clip(sample[:, 6:9] * 255.0 + 0.5, 0, 255).astype(np.uint8)
 
 
 def cloud_of(view: MapView, max_points: int) -> MapCloud:
@@ -98,27 +271,30 @@ def cloud_of(view: MapView, max_points: int) -> MapCloud:
     n = len(trajectory.frame_ids)
     xyz = np.zeros((0, 3), dtype=np.float32)
     rgb = np.zeros((0, 3), dtype=np.uint8)
-    picked: list[str] = []
+    picked: list[int] = []
     if n:
         wanted = min(n, MAX_CLOUD_FRAMES, max_points)
         positions = np.unique(np.linspace(0, n - 1, wanted).round().astype(np.int64))
-        picked = [trajectory.frame_ids[i] for i in positions]
-        geometry = view.fetch_geometry(picked)
+        picked = trajectory.keys[positions].tolist()
         share = math.ceil(max_points / len(picked))
-        parts_xyz, parts_rgb = [], []
-        for pose, points in zip(geometry.poses, geometry.points, strict=True):
-            if len(points) == 0:
-                continue
-            step = max(1, len(points) // share)
-            sample = np.asarray(points[::step][:share], dtype=np.float32)
-            sample = sample[np.isfinite(sample).all(axis=1)]
-            parts_xyz.append(
-                sample[:, :3] @ pose[:3, :3].T.astype(np.float32) + pose[:3, 3].astype(np.float32)
-            )
-            parts_rgb.append(np.clip(sample[:, 6:9] * 255.0 + 0.5, 0, 255).astype(np.uint8))
-        if parts_xyz:
-            xyz = np.concatenate(parts_xyz)
-            rgb = np.concatenate(parts_rgb)
+        frames = _frames_of(view)
+        with frames.lock:
+            samples, unread = frames.samples_of(share, picked)
+            if unread:
+                ids = [
+                    trajectory.frame_ids[p]
+                    for p, k in zip(positions.tolist(), picked, strict=True)
+                    if k in unread
+                ]
+                geometry = view.fetch_geometry(ids)
+                read = [k for k in picked if k in unread]  # the order of `ids`
+                for key, pose, points in zip(read, geometry.poses, geometry.points, strict=True):
+                    samples[key] = _sample(pose, points, share)
+            frames.keep_samples(share, samples)
+        parts = [samples[k] for k in picked if len(samples[k][0])]
+        if parts:
+            xyz = np.concatenate([p[0] for p in parts])
+            rgb = np.concatenate([p[1] for p in parts])
         if len(xyz) > max_points:
             keep = np.linspace(0, len(xyz) - 1, max_points).round().astype(np.int64)
             xyz, rgb = xyz[keep], rgb[keep]
@@ -134,3 +310,35 @@ def cloud_of(view: MapView, max_points: int) -> MapCloud:
             kept.pop(next(iter(kept)))
         kept[max_points] = out
     return out
+
+
+def etag(view: MapView, *what: object) -> str:
+    """A strong ETag for a read of `view`'s version (`what`: the read and its parameters): versions are
+    never reused within a map, and its identity tells a re-created map of the same name apart."""
+    text = "/".join(map(str, (map_identity(view), view.version, *what)))
+    return '"' + hashlib.blake2b(text.encode(), digest_size=12).hexdigest() + '"'
+
+
+_warm_queue: queue.SimpleQueue[MapView] = queue.SimpleQueue()
+_warm_thread: threading.Thread | None = None
+
+
+def warm(view: MapView) -> None:
+    """Compute `view`'s trajectory (with every frame's JSON) and its `VIEWER_CLOUD_POINTS` cloud on a
+    background thread; returns at once. Requests for it meanwhile wait for that computation."""
+    global _warm_thread
+    _warm_queue.put(view)
+    with _lock:
+        if _warm_thread is None:
+            _warm_thread = threading.Thread(target=_warm_forever, name="placerec-viewer-warm", daemon=True)
+            _warm_thread.start()
+
+
+def _warm_forever() -> None:
+    while True:
+        view = _warm_queue.get()
+        try:
+            cloud_of(view, VIEWER_CLOUD_POINTS)  # the trajectory on the way
+        except Exception as exc:  # a map deleted or refused meanwhile: the request that reads it says so
+            log.info("viewer warm-up of map %r skipped: %s", view.name, exc)
+        del view

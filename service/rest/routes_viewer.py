@@ -9,15 +9,13 @@ static and calls the public API with the key the user enters), so it is served w
 
 from __future__ import annotations
 
-import threading
-import weakref
 from typing import Annotated
 
 from fastapi import APIRouter, Query, Request, Response
 from fastapi.responses import FileResponse
 from pydantic import BaseModel, Field
 
-from service.map_overview import Trajectory, cloud_of, trajectory_of
+from service.map_overview import VIEWER_CLOUD_POINTS, MapCloud, cloud_of, etag, page_json, trajectory_of
 from service.rest.api_docs import STATIC_DIR
 from service.rest.context import Ctx, authorize
 from service.rest.responses import ERRORS
@@ -31,6 +29,8 @@ _CLOUD_BYTES = {
     ),
     "content": {"application/octet-stream": {"schema": {"type": "string", "format": "binary"}}},
 }
+
+_NOT_MODIFIED = {"description": "If-None-Match named this read's ETag: the map has not changed since."}
 
 
 class TrajectoryPage(BaseModel):
@@ -48,44 +48,6 @@ class TrajectoryPage(BaseModel):
     timestamps: list[float | None]
 
 
-# Serialised pages of each trajectory (a 10k-frame page is 160k numbers, ~10 ms to write): a viewer
-# walking a map asks for the same pages again, and the trajectory they come from is immutable.
-_PAGES_KEPT = 16
-_pages_lock = threading.Lock()
-_pages: weakref.WeakKeyDictionary[Trajectory, dict[tuple[str, int, int], bytes]] = weakref.WeakKeyDictionary()
-
-
-def _page_json(map_id: str, trajectory: Trajectory, offset: int, limit: int) -> bytes:
-    """The JSON of one `TrajectoryPage` (cached per trajectory)."""
-    key = (map_id, offset, limit)
-    with _pages_lock:
-        cached = _pages.get(trajectory, {}).get(key)
-    if cached is not None:
-        return cached
-    total = len(trajectory.frame_ids)
-    end = min(total, offset + limit)
-    body = (
-        TrajectoryPage.model_construct(
-            map_id=map_id,
-            map_version=trajectory.version,
-            total=total,
-            offset=offset,
-            next_offset=end if end < total else None,
-            frame_ids=list(trajectory.frame_ids[offset:end]),
-            poses=trajectory.poses[offset:end].tolist(),
-            timestamps=list(trajectory.timestamps[offset:end]),
-        )
-        .model_dump_json()
-        .encode()
-    )
-    with _pages_lock:
-        kept = _pages.setdefault(trajectory, {})
-        if len(kept) >= _PAGES_KEPT:
-            kept.pop(next(iter(kept)))
-        kept[key] = body
-    return body
-
-
 @router.get("/viewer", include_in_schema=False)
 async def viewer_page() -> FileResponse:
     """The viewer's page (its script and style are under /static/viewer/)."""
@@ -97,7 +59,7 @@ async def viewer_page() -> FileResponse:
     response_model=TrajectoryPage,
     name="map_trajectory",
     tags=["viewer"],
-    responses=ERRORS,
+    responses={304: _NOT_MODIFIED, **ERRORS},
 )
 async def map_trajectory(
     map_id: str,
@@ -106,14 +68,24 @@ async def map_trajectory(
     offset: Annotated[int, Query(ge=0, lt=2**31, description="First frame of the page.")] = 0,
     limit: Annotated[int, Query(ge=1, le=10_000, description="Frames per page.")] = 1000,
 ) -> Response:
-    """Frame ids, poses and timestamps of a map's current version, a page at a time."""
+    """Frame ids, poses and timestamps of a map's current version, a page at a time.
+
+    The response's ETag names the version and page: a client that polls sends it back as
+    If-None-Match and gets 304 until a commit changes the map."""
     authorize(request, map_id, "read")
     recognizer = ctx.require_recognizer()
 
-    def run() -> bytes:
-        return _page_json(map_id, trajectory_of(recognizer.snapshot(map_id)), offset, limit)
+    def run() -> tuple[str, bytes | None]:
+        view = recognizer.snapshot(map_id)
+        tag = etag(view, "trajectory", offset, limit)
+        if _unchanged(request, tag):
+            return tag, None
+        return tag, page_json(map_id, trajectory_of(view), offset, limit)
 
-    return Response(await ctx.call(run), media_type="application/json")
+    tag, body = await ctx.call(run)
+    if body is None:
+        return Response(status_code=304, headers={"ETag": tag})
+    return Response(body, media_type="application/json", headers={"ETag": tag})
 
 
 @router.get(
@@ -121,13 +93,13 @@ async def map_trajectory(
     name="map_cloud",
     tags=["viewer"],
     response_class=Response,
-    responses={200: _CLOUD_BYTES, **ERRORS},
+    responses={200: _CLOUD_BYTES, 304: _NOT_MODIFIED, **ERRORS},
 )
 async def map_cloud(
     map_id: str,
     request: Request,
     ctx: Ctx,
-    max_points: Annotated[int, Query(ge=1, le=500_000, description="Point budget.")] = 50_000,
+    max_points: Annotated[int, Query(ge=1, le=500_000, description="Point budget.")] = VIEWER_CLOUD_POINTS,
 ) -> Response:
     """A subsampled cloud of the map's stored points, in map coordinates (binary, see the 200 response).
 
@@ -136,7 +108,15 @@ async def map_cloud(
     """
     authorize(request, map_id, "read")
     recognizer = ctx.require_recognizer()
-    cloud = await ctx.call(lambda: cloud_of(recognizer.snapshot(map_id), max_points))
+
+    def run() -> tuple[str, MapCloud | None]:
+        view = recognizer.snapshot(map_id)
+        tag = etag(view, "cloud", max_points)
+        return tag, None if _unchanged(request, tag) else cloud_of(view, max_points)
+
+    tag, cloud = await ctx.call(run)
+    if cloud is None:
+        return Response(status_code=304, headers={"ETag": tag})
     return Response(
         cloud.to_bytes(),
         media_type="application/octet-stream",
@@ -144,5 +124,12 @@ async def map_cloud(
             "X-Point-Count": str(len(cloud.xyz)),
             "X-Map-Version": str(cloud.version),
             "X-Frames-Sampled": str(cloud.frames_sampled),
+            "ETag": tag,
         },
     )
+
+
+def _unchanged(request: Request, tag: str) -> bool:
+    """Whether the request's If-None-Match names `tag` (or is "*")."""
+    sent = request.headers.get("if-none-match")
+    return sent is not None and any(t.strip() in (tag, "*") for t in sent.split(","))

@@ -227,3 +227,125 @@ def test_the_cloud_reads_a_bounded_number_of_frames_spread_along_the_trajectory(
         assert np.diff(xs).max() <= np.ceil(79 / (MAX_CLOUD_FRAMES - 1))
         assert len(cloud.xyz) == MAX_CLOUD_FRAMES * 50 and (cloud.rgb == 128).all()
         assert len(cloud_of(view, 100).xyz) == 100
+
+
+def _record(i: int, rng: np.random.Generator, timestamp: float | None, x: float | None = None):
+    from index import FrameRecord, Intrinsics
+
+    descriptor = rng.standard_normal(8).astype(np.float32)
+    points = rng.uniform(-2.0, 2.0, size=(40, 9)).astype(np.float16)
+    points[:, 6:9] = rng.uniform(0.0, 1.0, size=(40, 3))
+    return FrameRecord(
+        frame_id=f"f{i:03d}",
+        pose=_pose(rng.uniform(-5, 5) if x is None else x, rng.uniform(-3, 3)),
+        intrinsics=Intrinsics(500.0, 500.0, 320.0, 240.0, 640, 480),
+        model_fingerprint="test",
+        descriptor=descriptor / np.linalg.norm(descriptor),
+        centres=rng.standard_normal((4, 4)).astype(np.float16),
+        centre_xyz=rng.standard_normal((4, 3)).astype(np.float32),
+        points=points,
+        timestamp=timestamp,
+    )
+
+
+def test_reads_kept_across_commits_equal_reads_of_a_fresh_copy(tmp_path: Path) -> None:
+    # The per-map state keeps each frame's pose, JSON and cloud sample across versions and reads only new
+    # rows: after every kind of commit its answers are byte for byte those of an imported copy of the
+    # same version (a new map, so nothing kept), and in the documented order.
+    from index import MapConfig, MapStore
+    from service.map_overview import MAX_CLOUD_FRAMES, cloud_of, page_json, trajectory_of
+
+    config = MapConfig(model_fingerprint="test", descriptor_dim=8, num_centres=4, centre_dim=4, max_points=40)
+    rng = np.random.default_rng(1)
+    store = MapStore(tmp_path / "store")
+    store.create_map("live", config)
+    # Repeated and missing timestamps: the order falls back on the id, then puts untimed frames last.
+    stamps = [float(rng.integers(0, 20)) if i % 7 else None for i in range(90)]
+    with store.open_map("live") as m:
+        m.add_frames([_record(i, rng, stamps[i]) for i in range(70)])
+        first = m.version
+        commits = [
+            lambda: m.add_frames([_record(i, rng, stamps[i]) for i in range(70, 90)]),
+            lambda: m.delete_frames(["f003", "f040", "f071"]),
+            lambda: m.add_frames([_record(5, rng, 100.0, x=40.0), _record(6, rng, None, x=-40.0)]),  # replace
+            lambda: m.rollback(first),
+            lambda: m.compact(),
+            lambda: m.delete_frames([f"f{i:03d}" for i in range(0, 70, 2)]),
+        ]
+        f005_x = []
+        for k, commit in enumerate([lambda: None, *commits]):
+            commit()
+            live = m.snapshot()
+            fresh_name = f"fresh-{k}"
+            store.import_map(live.export(tmp_path / f"v{k}.placerec"), fresh_name)
+            with store.open_map(fresh_name) as copy:
+                fresh = copy.snapshot()
+                for offset, limit in ((0, 10_000), (0, 13), (26, 13), (500, 10)):
+                    ours = page_json("live", trajectory_of(live), offset, limit)
+                    theirs = page_json("live", trajectory_of(fresh), offset, limit)  # version 1 (import)
+                    assert ours.replace(b'"map_version":%d' % live.version, b"") == theirs.replace(
+                        b'"map_version":1', b""
+                    ), (k, offset, limit)
+                for budget in (50_000, 333, 7):
+                    assert cloud_of(live, budget).to_bytes() == cloud_of(fresh, budget).to_bytes(), (
+                        k,
+                        budget,
+                    )
+            everything = live.all_poses()
+            order = sorted(
+                range(live.frame_count),
+                key=lambda i: (
+                    everything.timestamps[i] is None,
+                    everything.timestamps[i] or 0.0,
+                    everything.frame_ids[i],
+                ),
+            )
+            trajectory = trajectory_of(live)
+            assert list(trajectory.frame_ids) == [everything.frame_ids[i] for i in order]
+            np.testing.assert_array_equal(trajectory.poses, everything.poses.reshape(-1, 16)[order])
+            assert trajectory.timestamps == tuple(everything.timestamps[i] for i in order)
+            assert cloud_of(live, 50_000).frames_sampled == min(MAX_CLOUD_FRAMES, live.frame_count)
+            f005_x.append(trajectory.poses[trajectory.frame_ids.index("f005"), 3])
+        # The replacement showed, and the rollback brought back the first record under its old key.
+        assert f005_x[3] == 40.0 and f005_x[4] == f005_x[0] != 40.0
+
+
+def test_a_recreated_map_of_the_same_name_shows_its_own_frames(keyed) -> None:
+    # Same name, same frame id, same record key (the first of each map), another pose: nothing of the
+    # deleted map's trajectory or cloud is answered for the new one.
+    _ingest(keyed, "a-again", [synthetic_frame(0, "f0", _pose(1.0))])
+    before = keyed.get("/v1/maps/a-again/trajectory", headers=_auth("reader-a")).json()
+    cloud_before, _ = _cloud(keyed.get("/v1/maps/a-again/cloud", headers=_auth("reader-a")))
+    assert keyed.delete("/v1/maps/a-again", headers=_auth("admin")).status_code in (200, 204)
+    _ingest(keyed, "a-again", [synthetic_frame(0, "f0", _pose(9.0))])
+    after = keyed.get("/v1/maps/a-again/trajectory", headers=_auth("reader-a")).json()
+    cloud_after, _ = _cloud(keyed.get("/v1/maps/a-again/cloud", headers=_auth("reader-a")))
+    assert before["frame_ids"] == after["frame_ids"] == ["f0"]
+    assert before["poses"][0][3] == 1.0 and after["poses"][0][3] == 9.0
+    np.testing.assert_allclose(
+        cloud_after - cloud_before, np.tile([8.0, 0, 0], (len(cloud_after), 1)), atol=1e-4
+    )
+
+
+def test_polling_clients_get_304_until_a_commit(keyed) -> None:
+    _ingest(keyed, "a-poll", [synthetic_frame(0, "f0")])
+    for path in ("/v1/maps/a-poll/trajectory?limit=5", "/v1/maps/a-poll/cloud?max_points=100"):
+        first = keyed.get(path, headers=_auth("reader-a"))
+        tag = first.headers["etag"]
+        again = keyed.get(path, headers={**_auth("reader-a"), "If-None-Match": tag})
+        assert again.status_code == 304 and again.content == b"" and again.headers["etag"] == tag
+        other = keyed.get(
+            path.replace("5", "6").replace("100", "101"), headers={**_auth("reader-a"), "If-None-Match": tag}
+        )
+        assert other.status_code == 200 and other.headers["etag"] != tag
+        # The key still decides: a tag is no way around the read scope.
+        assert keyed.get(path, headers={"If-None-Match": tag}).status_code == 401
+    tags = {
+        p: keyed.get(p, headers=_auth("reader-a")).headers["etag"]
+        for p in ("/v1/maps/a-poll/trajectory", "/v1/maps/a-poll/cloud")
+    }
+    _ingest(keyed, "a-poll", [synthetic_frame(1, "f1", _pose(2.0))])
+    for path, tag in tags.items():
+        changed = keyed.get(path, headers={**_auth("reader-a"), "If-None-Match": tag})
+        assert changed.status_code == 200 and changed.headers["etag"] != tag
+    assert keyed.get("/v1/maps/a-poll/trajectory", headers=_auth("reader-a")).json()["total"] == 2
