@@ -16,8 +16,18 @@ from model.data.synthetic.noise import (
 )
 from model.data.synthetic.raycast import look_pose
 
-# Everything random off but the axial noise and quantisation (to measure them alone).
-CLEAN = DepthNoiseConfig(edge_dropout=0.0, pixel_dropout=0.0, holes_per_frame=0.0)
+# Every way of losing depth off but the range limits (and grazing, which a wall seen head-on never
+# reaches), to measure the axial noise and quantisation alone.
+NO_HOLES = {
+    "edge_dropout": 0.0,
+    "pixel_dropout": 0.0,
+    "holes_per_frame": 0.0,
+    "blob_dropout": 0.0,
+    "border": (0.0, 0.0, 0.0, 0.0),
+    "dark_dropout": 0.0,
+    "bright_dropout": 0.0,
+}
+CLEAN = DepthNoiseConfig(**NO_HOLES)
 
 
 def _wall_view(synth: SimpleNamespace, distance: float, length: float = 9.0) -> SimpleNamespace:
@@ -67,7 +77,7 @@ def test_grazing_surfaces_lose_their_depth(synth: SimpleNamespace) -> None:
     # Walk along a side wall (0.6 m away) looking almost parallel to it: incidence runs from ~50 to ~90 degrees.
     scene = synth.make_room_scene((9.0, 4.0, 2.6))
     result = synth.renderer(scene).render(look_pose(np.array([0.5, 0.6, 1.3]), math.radians(-10.0)))
-    depth = _noisy(result, 4, DepthNoiseConfig(pixel_dropout=0.0, holes_per_frame=0.0, edge_dropout=0.0))
+    depth = _noisy(result, 4, CLEAN)
     incidence = np.degrees(np.arccos(np.clip(result.cos_incidence, 0.0, 1.0)))
     usable = (result.depth > 0.5) & (result.depth < 6.5)
     steep = usable & (incidence > 80.5)
@@ -86,7 +96,9 @@ def test_holes_and_dropouts_are_few_and_seeded(synth: SimpleNamespace) -> None:
     np.testing.assert_array_equal(a, b)
     assert not np.array_equal(a, c)
     missing = (a == 0).mean()
-    assert 0.001 < missing < 0.1
+    # Real Kinect frames miss 14-26 % of their depth (experiments/data_realism); a plain wall at 2.5 m
+    # loses the border band, blobs and holes: a tenth or so, never most of it.
+    assert 0.02 < missing < 0.25
 
 
 def test_colour_noise_is_small_and_seeded(synth: SimpleNamespace) -> None:
@@ -104,3 +116,47 @@ def test_ideal_depth_is_millimetres() -> None:
     np.testing.assert_array_equal(
         ideal_depth_mm(np.array([[0.0, 1.2344, 2.0006]], dtype=np.float32)), [[0, 1234, 2001]]
     )
+
+
+def test_projector_shadow_is_a_band_left_of_near_edges(synth: SimpleNamespace) -> None:
+    # A box 1.5 m from the camera in front of a wall 4 m away: the wall loses a band left of the box,
+    # f b (1 / 1.5 - 1 / 4) x edge_dropout pixels wide, and nothing right of it.
+    from model.data.synthetic.noise import _projector_shadow
+
+    depth = np.full((40, 320), 4.0, dtype=np.float32)
+    depth[:, 150:200] = 1.5
+    cfg = DepthNoiseConfig(edge_dropout=1.0)
+    shadow = _projector_shadow(depth, cfg)
+    width = cfg.focal_baseline * 320 / 640 * (1 / 1.5 - 1 / 4.0)
+    band = shadow[0].nonzero()[0]
+    assert band.max() == 149 and abs(len(band) - width) <= 1.0
+    assert not shadow[:, 150:].any()
+    assert (shadow == shadow[0]).all()  # every row alike
+
+
+def test_blob_holes_are_regions_not_pixels(synth: SimpleNamespace) -> None:
+    from scipy.ndimage import label
+
+    result = _wall_view(synth, 2.5)
+    cfg = DepthNoiseConfig(**{**NO_HOLES, "blob_dropout": 0.1})
+    missing = _noisy(result, 8, cfg)[result.surface == 1] == 0
+    assert 0.03 < missing.mean() < 0.25
+    depth = _noisy(result, 8, cfg)
+    labels, count = label(depth == 0)
+    sizes = np.bincount(labels.reshape(-1))[1:]
+    assert sizes[sizes < 5].sum() < 0.05 * sizes.sum()  # hardly any isolated pixels
+
+
+def test_dark_surfaces_lose_more_depth(synth: SimpleNamespace) -> None:
+    result = _wall_view(synth, 2.0)
+    pool = noise_pool(0, result.depth.size)
+    cfg = DepthNoiseConfig(**{**NO_HOLES, "dark_dropout": 0.5})
+    dark = np.zeros_like(result.color)
+    dark[:, : result.color.shape[1] // 2] = 0.02  # left half black, right half white-ish grey
+    dark[:, result.color.shape[1] // 2 :] = 0.6
+    depth = noisy_depth_mm(
+        result.depth, result.cos_incidence, np.random.default_rng(1), pool, cfg, color=dark
+    )
+    half = depth.shape[1] // 2
+    assert 0.25 < (depth[:, :half] == 0).mean() < 0.75
+    assert (depth[:, half:] == 0).mean() < 0.01

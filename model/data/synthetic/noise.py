@@ -1,22 +1,35 @@
 """A Kinect-v1-like depth (and colour) sensor model applied to ideal rendered frames.
 
+The constants are fitted to real recordings with ``placerec dataset realism`` (model/data/realism.py;
+experiments/data_realism/ has the before/after figures): TUM fr1/fr3 and the 3DMatch lounge.
+
 Depth, in this order:
 
-1. axial noise, Gaussian with sigma(z) = a + b (z - 0.4)^2 metres (Nguyen, Izadi & Lovell, 3DIMPVT
-   2012: a = 1.2 mm, b = 1.9 mm/m^2), so sigma grows with the square of the depth;
+1. axial noise, Gaussian with sigma(z) = a + b (z - 0.4)^2 metres, the form of Nguyen, Izadi & Lovell
+   (3DIMPVT 2012); a = 0.9 mm, b = 1.25 mm/m^2 make the measured plane-fit noise match TUM's (their
+   1.2 / 1.9 mm gave 20-60 % more than the real sequences at every range);
 2. disparity quantisation: a structured-light sensor measures disparity d = f b / z in 1/8 pixel steps,
    so the depth step grows as z^2 / (8 f b) (3 mm at 1 m, 46 mm at 4 m with f b = 580 px x 7.5 cm);
 3. millimetre integers (uint16, depth_scale 1000), with 0 meaning "no measurement" for:
    - depths outside [min_range, max_range] (0.4 m to 7 m by default),
-   - grazing incidence: the dropout probability ramps from 0 at 70 degrees to 1 at 80 degrees,
-   - the far side of depth discontinuities (the projector's shadow, left-right along the baseline),
-   - isolated pixels and a few small round holes per frame.
+   - grazing incidence: the dropout probability ramps from 0 at 70 degrees to 1 at 80 degrees (drawn
+     from a smooth field, so grazing surfaces lose patches),
+   - the projector's shadow: left of every near edge, a band of f b (1/z_near - 1/z_far) pixels of the
+     far surface (times edge_dropout) sees no pattern (contiguous bands, as in real frames, not the
+     per-pixel coin flips that made a fifth of the synthetic holes single pixels),
+   - a border band of the image (registered Kinect depth has none at its left edge and a few pixels
+     at the others),
+   - blobs: a smooth random field (correlation ``blob_scale`` pixels) cut at ``blob_dropout``, and the
+     same kind of field cut by a rate that rises on dark (IR-absorbing) and on near-white (specular,
+     saturated) surfaces of the rendered colour: real holes are regions, not pixels,
+   - rare isolated pixels and a few small round holes per frame.
 
-Colour gets Gaussian read noise and a small per-frame exposure change.
+Colour gets Gaussian read noise, a per-frame exposure change, a little desaturation, contrast and
+vignetting (real Kinect RGB is greyer and darker towards its corners than the textures).
 
 Random numbers: each frame draws its few parameters (hole positions, exposure, offsets) from its own
 generator; the per-pixel normals and uniforms are windows at random offsets into a pool drawn once per
-(seed, image size). That keeps the model at a couple of milliseconds per frame and deterministic per
+(seed, image size). That keeps the model at a few milliseconds per frame and deterministic per
 seed and frame index; windows of different frames overlap at different offsets, so their noise is not
 visibly correlated.
 """
@@ -27,7 +40,9 @@ import math
 from dataclasses import dataclass
 from functools import lru_cache
 
+import cv2
 import numpy as np
+from scipy.special import ndtr
 
 
 @dataclass(frozen=True)
@@ -36,19 +51,29 @@ class DepthNoiseConfig:
 
     min_range: float = 0.4
     max_range: float = 7.0
-    sigma_base: float = 0.0012
-    sigma_quadratic: float = 0.0019
-    focal_baseline: float = 580.0 * 0.075
+    sigma_base: float = 0.0009
+    sigma_quadratic: float = 0.00125
+    focal_baseline: float = 580.0 * 0.075  # at 640 pixels wide
     disparity_steps: float = 8.0
     grazing_start: float = 70.0
     grazing_end: float = 80.0
     edge_jump: float = 0.04
-    edge_dropout: float = 0.6
-    pixel_dropout: float = 0.002
+    edge_dropout: float = 0.25  # share of the projector shadow's width that is lost (0: no shadows)
+    pixel_dropout: float = 0.0003
     holes_per_frame: float = 2.0
     hole_radius: tuple[float, float] = (1.5, 5.0)
+    border: tuple[float, float, float, float] = (6.0, 3.0, 3.0, 3.0)  # left, top, right, bottom pixels
+    blob_dropout: float = 0.08
+    blob_scale: float = 10.0
+    dark_level: float = 0.12  # rendered luminance below which depth goes missing at dark_dropout
+    dark_dropout: float = 0.35
+    bright_level: float = 0.96  # brightest channel above which depth goes missing at bright_dropout
+    bright_dropout: float = 0.2
     color_sigma: float = 2.0 / 255.0
     exposure_jitter: float = 0.03
+    color_saturation: float = 0.5  # 1 keeps the rendered saturation
+    color_contrast: float = 1.4  # about the frame's mean
+    vignetting: float = 0.2  # brightness loss in the image corners
 
     def sigma(self, z: np.ndarray) -> np.ndarray:
         """Axial standard deviation (metres) at depth z (metres)."""
@@ -88,8 +113,13 @@ def noisy_depth_mm(
     rng: np.random.Generator,
     pool: NoisePool,
     cfg: DepthNoiseConfig,
+    color: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Depth [H x W] metres and |cos incidence| [H x W] -> uint16 millimetres with sensor noise and holes."""
+    """Depth [H x W] metres and |cos incidence| [H x W] -> uint16 millimetres with sensor noise and holes.
+
+    color: the rendered colour [H x W x 3] in [0, 1]; without it no depth is lost for dark or bright
+    surfaces.
+    """
     h, w = depth.shape
     n = h * w
     z = depth.reshape(-1)
@@ -104,20 +134,80 @@ def noisy_depth_mm(
         )
     uniform = _window(pool.uniform, n, rng)
     cos0, cos1 = math.cos(math.radians(cfg.grazing_start)), math.cos(math.radians(cfg.grazing_end))
-    grazing = uniform < (np.float32(cos0) - cos_incidence.reshape(-1)) * np.float32(1.0 / (cos0 - cos1))
+    # A smooth draw: a grazing surface loses patches, not every other pixel.
+    grazing = _smooth_uniform(h, w, rng, pool, cfg).reshape(-1) < (
+        np.float32(cos0) - cos_incidence.reshape(-1)
+    ) * np.float32(1.0 / (cos0 - cos1))
     invalid = (z < cfg.min_range) | (z > cfg.max_range) | grazing | (uniform > 1.0 - cfg.pixel_dropout)
     invalid = invalid.reshape(h, w)
-    # Shadows beside depth jumps: the farther of two horizontal neighbours loses its measurement.
-    left, right = depth[:, :-1], depth[:, 1:]
-    jump = np.abs(right - left) > np.float32(cfg.edge_jump) * np.minimum(left, right)
-    coin = _window(pool.uniform, n, rng).reshape(h, w)[:, 1:] < cfg.edge_dropout
-    jump &= coin
-    invalid[:, 1:] |= jump & (right > left)
-    invalid[:, :-1] |= jump & (right < left)
+    if cfg.edge_dropout > 0:
+        invalid |= _projector_shadow(depth, cfg)
+    _border(invalid, rng, cfg)
+    if cfg.blob_dropout > 0:
+        invalid |= _smooth_uniform(h, w, rng, pool, cfg) < cfg.blob_dropout
+    if color is not None and (cfg.dark_dropout > 0 or cfg.bright_dropout > 0):
+        planar = _planar(color)
+        luminance = 0.299 * planar[0] + 0.587 * planar[1] + 0.114 * planar[2]
+        rate = np.where(luminance < cfg.dark_level, np.float32(cfg.dark_dropout), np.float32(0.0))
+        rate = np.maximum(rate, np.where(planar.max(axis=0) > cfg.bright_level, cfg.bright_dropout, 0.0))
+        invalid |= _smooth_uniform(h, w, rng, pool, cfg) < rate
     _punch_holes(invalid, rng, cfg)
     out = np.clip(np.rint(measured * np.float32(1000.0)), 0, 65534).astype(np.uint16).reshape(h, w)
     out[invalid] = 0
     return out
+
+
+def _projector_shadow(depth: np.ndarray, cfg: DepthNoiseConfig) -> np.ndarray:
+    """[H x W] bool: the far surface left of each near edge, over edge_dropout x f b (1/z_near - 1/z_far)
+    pixels (the projector sits beside the IR camera, so the pattern never reaches that band)."""
+    h, w = depth.shape
+    left, right = depth[:, :-1], depth[:, 1:]
+    jump = (right > 0) & (left > right * np.float32(1.0 + cfg.edge_jump))  # near object starts at x+1
+    focal_baseline = cfg.focal_baseline * w / 640.0
+    with np.errstate(divide="ignore"):
+        width = np.where(
+            jump,
+            cfg.edge_dropout
+            * focal_baseline
+            * (1.0 / np.maximum(right, 1e-3) - 1.0 / np.maximum(left, 1e-3)),
+            0.0,
+        ).astype(np.float32)
+    shadow = np.zeros((h, w), dtype=bool)
+    if not jump.any():
+        return shadow
+    remaining = np.zeros(h, dtype=np.float32)
+    # Sweep right to left: a band started at an edge runs on over the next `width` pixels to its left.
+    for x in range(w - 2, -1, -1):
+        remaining = np.maximum(remaining - 1.0, width[:, x])
+        shadow[:, x] = remaining >= 0.5
+    return shadow
+
+
+def _border(invalid: np.ndarray, rng: np.random.Generator, cfg: DepthNoiseConfig) -> None:
+    """The image border without depth (in place), each side's width jittered by up to a pixel."""
+    h, w = invalid.shape
+    scale = w / 320.0
+    left, top, right, bottom = (max(0, int(round((b + rng.uniform(-1, 1)) * scale))) for b in cfg.border)
+    invalid[:, :left] = True
+    invalid[:top] = True
+    if right:
+        invalid[:, w - right :] = True
+    if bottom:
+        invalid[h - bottom :] = True
+
+
+def _smooth_uniform(
+    h: int, w: int, rng: np.random.Generator, pool: NoisePool, cfg: DepthNoiseConfig
+) -> np.ndarray:
+    """[H x W] float32 values uniform on [0, 1] that vary smoothly over ~blob_scale pixels (at 320 wide)."""
+    cell = max(cfg.blob_scale * w / 320.0, 1.0)
+    gh, gw = int(math.ceil(h / cell)) + 2, int(math.ceil(w / cell)) + 2
+    coarse = _window(pool.normal, gh * gw, rng).reshape(gh, gw)
+    field = cv2.resize(coarse, (int(gw * cell), int(gh * cell)), interpolation=cv2.INTER_CUBIC)
+    oy, ox = int(rng.integers(0, max(1, int(cell)))), int(rng.integers(0, max(1, int(cell))))
+    field = field[oy : oy + h, ox : ox + w]
+    field = (field - field.mean()) / max(float(field.std()), 1e-6)
+    return ndtr(field).astype(np.float32)
 
 
 def _punch_holes(invalid: np.ndarray, rng: np.random.Generator, cfg: DepthNoiseConfig) -> None:
@@ -151,10 +241,22 @@ def ideal_color(color: np.ndarray) -> np.ndarray:
 def noisy_color(
     color: np.ndarray, rng: np.random.Generator, pool: NoisePool, cfg: DepthNoiseConfig
 ) -> np.ndarray:
-    """Colour [H x W x 3] float in [0, 1] -> uint8 [H x W x 3] with read noise and a per-frame exposure change."""
+    """Colour [H x W x 3] float in [0, 1] -> uint8 [H x W x 3] with read noise, a per-frame exposure change,
+    desaturation, contrast and vignetting."""
     planar = _planar(color)
+    h, w = planar.shape[1:]
+    grey = 0.299 * planar[0] + 0.587 * planar[1] + 0.114 * planar[2]
+    mean = np.float32(grey.mean())
+    # Desaturate towards the grey value, then stretch about the frame mean.
+    tone = grey + np.float32(cfg.color_saturation) * (planar - grey)
+    tone = mean + np.float32(cfg.color_contrast) * (tone - mean)
+    if cfg.vignetting > 0:
+        yy = (np.arange(h, dtype=np.float32) - (h - 1) / 2) / (h / 2)
+        xx = (np.arange(w, dtype=np.float32) - (w - 1) / 2) / (w / 2)
+        r2 = (yy[:, None] ** 2 + xx[None, :] ** 2) / 2.0
+        tone *= np.float32(1.0) - np.float32(cfg.vignetting) * r2
     exposure = np.float32(255.0 * (1.0 + rng.uniform(-cfg.exposure_jitter, cfg.exposure_jitter)))
     out = _window(pool.normal, color.size, rng).reshape(planar.shape) * np.float32(255.0 * cfg.color_sigma)
-    out += planar * exposure
+    out += tone * exposure
     out += np.float32(0.5)
     return _interleave(np.clip(out, 0.0, 255.0, out=out).astype(np.uint8))

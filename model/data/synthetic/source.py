@@ -136,7 +136,9 @@ class SyntheticSource(FrameSource):
                 np.random.SeedSequence([cfg.seed, cfg.scene_index, _NOISE, cfg.variant, index])
             )
             pool = noise_pool(cfg.seed, cfg.width * cfg.height)
-            depth = noisy_depth_mm(result.depth, result.cos_incidence, rng, pool, cfg.depth_noise)
+            depth = noisy_depth_mm(
+                result.depth, result.cos_incidence, rng, pool, cfg.depth_noise, color=result.color
+            )
             color = noisy_color(result.color, rng, pool, cfg.depth_noise)
         else:
             depth, color = ideal_depth_mm(result.depth), ideal_color(result.color)

@@ -10,7 +10,7 @@ apart in time shares position and heading: loop-closure positives.
 Paths are shortest paths on the free-space grid (freespace.py) with a cost that favours open floor
 (the middle of doors and corridors), smoothed, and never closer than ``clearance`` to walls or furniture.
 The camera height follows the person (1.2-1.7 m) with a slow sway, the heading follows the walking
-direction plus side-to-side sweeps, the pitch looks slightly down and varies, and the roll wobbles a
+direction plus side-to-side sweeps, the pitch looks down (as real recordings do) and varies, and the roll wobbles a
 little. Poses are camera->world [4 x 4] (world z up, OpenCV camera axes).
 """
 
@@ -48,9 +48,11 @@ class TrajectoryConfig:
     open_view: float = 3.0
     # Metres of view a head turn must gain per radian to be worth it.
     turn_cost: float = 1.2
-    pitch_mean: tuple[float, float] = (math.radians(-20.0), math.radians(-5.0))
+    # Real hand-held recordings look down at what is in front (TUM and 3DMatch median pitch -17 to -41
+    # degrees, measured by `placerec dataset realism`); a mean of -20 to -5 gave -8.
+    pitch_mean: tuple[float, float] = (math.radians(-38.0), math.radians(-20.0))
     pitch_amplitude: float = math.radians(10.0)
-    pitch_limits: tuple[float, float] = (math.radians(-40.0), math.radians(15.0))
+    pitch_limits: tuple[float, float] = (math.radians(-50.0), math.radians(15.0))
     roll_amplitude: float = math.radians(2.5)
     min_spin: float = math.pi  # >= pi so two spins on one spot always share a heading
     max_room_visits: int = 17
