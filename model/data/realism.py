@@ -455,8 +455,16 @@ def summarise(samples: Sequence[SequenceSample], cfg: RealismConfig | None = Non
     colours = [m.colour for m in measures if m.colour is not None]
     colour = {k: float(np.mean([c[k] for c in colours])) for k in colours[0]} if colours else None
     rooms = [_room_and_camera(s) for s in samples if len(s.measures) >= 2]
-    speeds = np.concatenate([x for s in samples for x in s.speeds]) if any(s.speeds for s in samples) else np.zeros(0)
-    turns = np.concatenate([x for s in samples for x in s.turns]) if any(s.turns for s in samples) else np.zeros(0)
+    speeds = (
+        np.concatenate([x for s in samples for x in s.speeds])
+        if any(s.speeds for s in samples)
+        else np.zeros(0)
+    )
+    turns = (
+        np.concatenate([x for s in samples for x in s.turns])
+        if any(s.turns for s in samples)
+        else np.zeros(0)
+    )
     extent = {
         k: float(np.median([r["extent_m"][k] for r in rooms])) if rooms else float("nan")
         for k in ("vertical", "major", "minor")
@@ -471,7 +479,11 @@ def summarise(samples: Sequence[SequenceSample], cfg: RealismConfig | None = Non
             "pixel_share": {k: kinds[k] / pixels for k in CAUSES},
             "small_hole_share": sum(m.small_hole_pixels for m in measures) / max(missing, 1),
             "range_m": _quantiles(depths, (5, 25, 50, 75, 95)),
-            "noise_mm_by_range": {"bins_m": list(cfg.depth_bins), "median": noise_median, "count": noise_count},
+            "noise_mm_by_range": {
+                "bins_m": list(cfg.depth_bins),
+                "median": noise_median,
+                "count": noise_count,
+            },
         },
         "normals": {
             "horizontal_share": float(np.nanmean([r["horizontal_share"] for r in rooms])) if rooms else None,
@@ -481,8 +493,10 @@ def summarise(samples: Sequence[SequenceSample], cfg: RealismConfig | None = Non
         },
         "colour": colour,
         "clutter": {
-            "depth_edge_density": sum(m.edge_pairs for m in measures) / max(sum(m.valid_pairs for m in measures), 1),
-            "planar_share": sum(m.planar_blocks for m in measures) / max(sum(m.measured_blocks for m in measures), 1),
+            "depth_edge_density": sum(m.edge_pairs for m in measures)
+            / max(sum(m.valid_pairs for m in measures), 1),
+            "planar_share": sum(m.planar_blocks for m in measures)
+            / max(sum(m.measured_blocks for m in measures), 1),
         },
         "room": {"extent_m": extent, "per_sequence": [r["extent_m"] for r in rooms]},
         "camera": {
@@ -495,7 +509,9 @@ def summarise(samples: Sequence[SequenceSample], cfg: RealismConfig | None = Non
     }
 
 
-def measure_source(source: FrameSource, frames: int = 30, cfg: RealismConfig | None = None) -> dict[str, object]:
+def measure_source(
+    source: FrameSource, frames: int = 30, cfg: RealismConfig | None = None
+) -> dict[str, object]:
     """Figures of one recording (see the module docstring)."""
     return summarise([measure_sequence(source, frames, cfg)], cfg)
 

@@ -100,7 +100,9 @@ def _series(report: dict[str, object]) -> list[tuple[str, dict, dict[str, object
     out = [(name, f, {"ls": "-", "lw": 1.2}) for name, f in report["real"].items()]
     out += [(name, f, {"ls": ":", "lw": 1.2}) for name, f in report["photoreal"].items()]
     if report.get("synthetic_before"):
-        out.append(("synthetic (before)", report["synthetic_before"], {"ls": "--", "lw": 2.2, "color": "0.5"}))
+        out.append(
+            ("synthetic (before)", report["synthetic_before"], {"ls": "--", "lw": 2.2, "color": "0.5"})
+        )
     if report.get("synthetic"):
         out.append(("synthetic", report["synthetic"], {"ls": "-", "lw": 2.6, "color": "k"}))
     return out
@@ -138,7 +140,9 @@ def write_figures(report: dict[str, object], out: Path) -> list[Path]:
     x = np.arange(len(series))
     bottom = np.zeros(len(series))
     for cause in CAUSES:
-        share = np.array([f["depth"]["missing_fraction"] * f["depth"]["missing_by_cause"][cause] for _, f, _ in series])
+        share = np.array(
+            [f["depth"]["missing_fraction"] * f["depth"]["missing_by_cause"][cause] for _, f, _ in series]
+        )
         a1.bar(x, share, bottom=bottom, label=cause)
         bottom += share
     a1.set_xticks(x, names, rotation=30, ha="right", fontsize=7)
@@ -187,7 +191,9 @@ def write_figures(report: dict[str, object], out: Path) -> list[Path]:
                 q = q.get(key) if isinstance(q, dict) else None
             if not q:
                 continue
-            ax.errorbar([k], [q["p50"]], yerr=[[q["p50"] - q["p10"]], [q["p90"] - q["p50"]]], fmt="o", capsize=3)
+            ax.errorbar(
+                [k], [q["p50"]], yerr=[[q["p50"] - q["p10"]], [q["p90"] - q["p50"]]], fmt="o", capsize=3
+            )
         ax.set_xticks(range(len(series)), names, rotation=35, ha="right", fontsize=6)
         ax.set_title(f"{title}: p10-p50-p90", fontsize=9)
         ax.grid(alpha=0.3)

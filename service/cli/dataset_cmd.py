@@ -250,7 +250,8 @@ def realism(
     frames: Annotated[int, typer.Option(min=1, help="Frames measured per real sequence.")] = 30,
     seed: Annotated[int, typer.Option(help="Seed of the synthetic scenes.")] = 0,
     before: Annotated[
-        Path | None, typer.Option(help="A previous realism.json: its synthetic figures are drawn as 'before'.")
+        Path | None,
+        typer.Option(help="A previous realism.json: its synthetic figures are drawn as 'before'."),
     ] = None,
     out: Annotated[Path, typer.Option(help="Folder for realism.json and the PNGs.")] = Path("realism"),
     as_json: Annotated[bool, typer.Option("--json", help="Print the comparison rows as JSON.")] = False,
