@@ -64,3 +64,37 @@ def test_scenes_with_fewer_than_two_keyframes_are_excluded() -> None:
     splits = assign_splits({"a": 1, "b": 5, "c": 0}, [["a"], ["b"], ["c"]], SplitConfig())
     assert splits.train == ("b",)
     assert set(splits.excluded) == {"a", "c"}
+
+
+def test_head_count_is_the_dense_protocols_cut() -> None:
+    from model.data.build.splits import head_count
+    from service.retrieval_eval import DenseProtocol
+
+    for frames in (1, 7, 10, 723, 798):
+        cut = head_count(frames, 0.6)
+        map_idx, query_idx = DenseProtocol().split(frames)
+        # Every map frame of the protocol is in the head, every query after it.
+        assert all(i < cut for i in map_idx) and all(i >= cut for i in query_idx)
+    assert head_count(10, 1.0) == 10
+    with pytest.raises(BuildError):
+        head_count(10, 0.0)
+
+
+def test_a_headed_build_keeps_only_the_first_frames_in_time_order(tmp_path, kit) -> None:
+    import json
+
+    from typer.testing import CliRunner
+
+    from service.cli.app import app
+
+    folder = kit.write_sevenscenes(tmp_path / "room", kit.tiny_scene_frames())
+    base = ["dataset", "build", "--source", "7scenes", str(folder), "--workers", "1", "--json"]
+    result = CliRunner().invoke(app, [*base, "--out", str(tmp_path / "ds"), "--head", "room=0.5"])
+    assert result.exit_code == 0, result.output
+    scene = json.loads(result.output)["scenes"][0]
+    assert scene["frames_in_source"] == 2 and scene["keyframes"] == 2
+    labels = json.loads((tmp_path / "ds" / "scenes" / "room" / "labels.json").read_text())
+    assert [f["id"] for f in labels["frames"]] == ["000000", "000001"]
+    for bad in ("room=0", "room=1.5", "nothere=0.5", "room"):
+        result = CliRunner().invoke(app, [*base, "--out", str(tmp_path / "bad"), "--head", bad])
+        assert result.exit_code != 0 and "head" in result.output, (bad, result.output)

@@ -184,6 +184,9 @@ class BuildConfig:
         synthetic source declares its own). Similarity is symmetric and transitive.
     workers: processes building scenes in parallel; 0 = one per CPU core (at most one per scene).
     progress: show progress bars on stderr; None = only when stderr is a terminal.
+    head: (scene, fraction) pairs: build only the first round(fraction x frames) frames of the scene, in
+        the source's (time) order (splits.head_count), so the rest of the recording stays unseen: the
+        dense validation protocol's queries are the later frames of the same sequence.
     """
 
     out: Path
@@ -200,8 +203,12 @@ class BuildConfig:
     preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
     workers: int = 0
     progress: bool | None = None
+    head: tuple[tuple[str, float], ...] = ()
 
     def __post_init__(self) -> None:
+        for scene, fraction in self.head:
+            if not 0.0 < fraction <= 1.0:
+                raise BuildError(f"--head {scene}={fraction}: the fraction must lie in (0, 1]")
         if self.workers < 0:
             raise BuildError(f"workers must be >= 0 (0 = one per CPU core), got {self.workers}")
         if self.source == "synthetic":

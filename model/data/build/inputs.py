@@ -78,6 +78,22 @@ def _reader_input(source: str, path: Path) -> SceneInput:
     )
 
 
+def _headed(scene: SceneInput, fraction: float) -> SceneInput:
+    """scene cut to its first head_count(frames, fraction) frames (BuildConfig.head)."""
+    from itertools import islice
+
+    from model.data.build.splits import head_count
+
+    count = head_count(scene.frames, fraction)
+
+    def open_pass() -> FramePass:
+        full = scene.open()
+        return FramePass(islice(full.frames, count), min(count, full.total), full.with_color)
+
+    identity = {**scene.identity, "head": {"fraction": fraction, "frames": count}}
+    return dataclasses.replace(scene, identity=identity, open=open_pass, frames=count)
+
+
 def _synthetic_inputs(cfg: BuildConfig) -> list[SceneInput]:
     try:
         from model.data.synthetic import SyntheticConfig, synthetic_scenes
@@ -155,6 +171,11 @@ def resolve_inputs(cfg: BuildConfig) -> list[SceneInput]:
             f"unknown source {cfg.source!r}; choose one of: {', '.join(sorted(SOURCES) + [SYNTHETIC])}"
         )
     names = [scene.name for scene in inputs]
+    heads = dict(cfg.head)
+    unknown_heads = sorted(set(heads) - set(names))
+    if unknown_heads:
+        raise BuildError(f"--head names unknown scene(s) {unknown_heads}; scenes of this build: {names}")
+    inputs = [_headed(scene, heads[scene.name]) if scene.name in heads else scene for scene in inputs]
     for scene in inputs:
         _check_name(scene.name, scene.identity.get("path", scene.source))
     duplicates = sorted({name for name in names if names.count(name) > 1})

@@ -1,4 +1,5 @@
-"""Train / val / test by scene, seeded, with similar scenes kept together (splits.json).
+"""Train / val / test by scene, seeded, with similar scenes kept together (splits.json); and the time
+split within one recording (head_count).
 
 Rule:
   * Scenes with fewer than 2 keyframes are excluded (as the authors do: such a scene has no pair to
@@ -25,6 +26,16 @@ from model.data.build.config import SPLITS, SplitConfig
 from model.data.build.errors import BuildError
 
 SPLITS_FILE = "splits.json"
+
+
+def head_count(frames: int, fraction: float) -> int:
+    """How many leading frames (in time order) of a `frames`-frame sequence the first `fraction` is:
+    round(fraction x frames), the cut of the dense map protocol (service.retrieval_eval.DenseProtocol),
+    so a dataset built from the head of a sequence holds exactly that protocol's map-side frames and
+    none of its queries."""
+    if not 0.0 < fraction <= 1.0:
+        raise BuildError(f"a head fraction must lie in (0, 1], got {fraction}")
+    return int(round(frames * fraction))
 
 
 @dataclass(frozen=True)
