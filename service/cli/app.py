@@ -51,10 +51,16 @@ app.command("eval")(eval_cmd.evaluate)
 
 @app.command("version")
 def version() -> None:
-    """Print the installed placerec version."""
+    """Print the installed placerec version and which compiled kernels of model.geometry run."""
     from importlib.metadata import version as package_version
 
+    from model.geometry.fastgeom import kernels_in_use
+
     typer.echo(package_version("placerec"))
+    in_use = kernels_in_use()
+    names = ", ".join(name for name, used in in_use.items() if used)
+    numpy = ", ".join(name for name, used in in_use.items() if not used)
+    typer.echo(f"compiled kernels: {names or 'none'}" + (f" (numpy path for {numpy})" if numpy else ""))
 
 
 EXIT_BAD_INPUT, EXIT_UNUSABLE, EXIT_INTERNAL = 2, 3, 4
