@@ -1,6 +1,6 @@
 """Per-stage latency of frame preprocessing on one core.
 
-    python bench/bench_preprocess.py [--repeats N] [--code CHECKOUT]
+    python bench/bench_preprocess.py [--repeats N] [--code CHECKOUT] [--libraries]
 
 Loads the first frame of TUM fr1/xyz from the shared data (PLACEREC_SHARED_DATA or ../shared/data)
 when it is there, else renders a synthetic 640x480 room corner with a box, and prints the median
@@ -17,6 +17,11 @@ on the helper, the pyramid on the calling thread); its CPU time is the calling t
 
 When the compiled kernels (model/geometry/_fastgeom.c, _fastcloud.c) are built, every stage is timed twice in the
 same run, with them and with the numpy path (fastgeom.numpy_only()), and the two outputs are compared.
+
+--libraries times, on the frame's own point sets at the served sizes, each kernel beside what a
+maintained library offers for the same job (one thread each): the kNN searches by our kernel, scipy's
+cKDTree (build + query, workers=1), faiss IndexFlatL2 (add + search, float32) and our numpy path
+(cKDTree candidates re-sorted by (distance, index)); FPS and PCA normals by our kernel and by numpy.
 """
 
 from __future__ import annotations
@@ -39,6 +44,7 @@ import sys  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
 from concurrent.futures import ThreadPoolExecutor  # noqa: E402
+from functools import partial  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -135,36 +141,105 @@ def _fastgeom_module():
 
 
 def _same_input(a, b) -> bool:
-    """The identity test's notion of equal: points and FPS levels equal, normals to float32 rounding,
-    kNN rows equal as sets and in order up to swaps of exactly equally distant neighbours."""
+    """The identity test's notion of equal between the two paths: points, FPS levels and kNN tables
+    equal (both paths break ties by index), normals within 1e-5."""
     same = np.array_equal(a.points[:, [0, 1, 2, 6, 7, 8]], b.points[:, [0, 1, 2, 6, 7, 8]])
-    same &= np.allclose(a.normals, b.normals, rtol=0, atol=1e-6)
-    xyz = a.xyz.astype(np.float64)
-    for s in range(len(a.levels)):
-        same &= np.array_equal(a.levels[s], b.levels[s])
-        above = xyz[a.pyramid.absolute[s + 1]]
-        below = xyz[a.pyramid.absolute[s]]
-        for x, y, points in ((a.edges[s], b.edges[s], below), (a.self_edges[s], b.self_edges[s], above)):
-            same &= np.array_equal(np.sort(x, axis=1), np.sort(y, axis=1))
-            dist_x = ((points[x] - above[:, None, :]) ** 2).sum(axis=2)
-            same &= np.array_equal(dist_x, ((points[y] - above[:, None, :]) ** 2).sum(axis=2))
+    same &= np.allclose(a.normals, b.normals, rtol=0, atol=1e-5)
+    for x, y in zip((*a.levels, *a.edges, *a.self_edges), (*b.levels, *b.edges, *b.self_edges), strict=True):
+        same &= np.array_equal(x, y)
     return bool(same)
 
 
-def parse_args(argv: list[str]) -> int:
-    """The repeat count from [--repeats N] [--code CHECKOUT] (--code is read before the imports)."""
-    # Two options; a parser library would be more code than the script needs.
-    repeats = 30
+def library_comparison(level0: np.ndarray, vox_xyz: np.ndarray, drawn: np.ndarray, repeats: int) -> None:
+    """Median wall ms (one thread) of each kernel and its library alternatives on the frame's point sets."""
+    import faiss
+    from scipy.spatial import cKDTree
+
+    from model.geometry import fastgeom
+    from model.geometry.knn import nearest
+    from model.geometry.sampling import farthest_point_sampling
+
+    faiss.omp_set_num_threads(1)
+    cfg = PreprocessConfig()
+    level0 = np.ascontiguousarray(level0, dtype=np.float64)
+    vox = np.ascontiguousarray(vox_xyz, dtype=np.float64)
+    level1 = level0[farthest_point_sampling(level0, cfg.pyramid.sizes[0])]
+    served = _served_widths()
+    k_edges = served.edges[0] if served is not None else cfg.pyramid.knn[0]
+
+    def tree(query: np.ndarray, reference: np.ndarray, k: int):
+        return cKDTree(reference).query(query, k=k, workers=1)
+
+    def flat(query: np.ndarray, reference: np.ndarray, k: int):
+        index = faiss.IndexFlatL2(3)
+        index.add(reference.astype(np.float32))
+        return index.search(query.astype(np.float32), k)
+
+    def numpy_path(query: np.ndarray, reference: np.ndarray, k: int):
+        with fastgeom.numpy_only():
+            return nearest(query, reference, k)
+
+    searches = [
+        (f"kNN edges0 800 in 3000, k {k_edges + 1}", level1, level0, k_edges + 1),
+        (f"kNN edges0 800 in 3000, k {cfg.pyramid.knn[0] + 1}", level1, level0, cfg.pyramid.knn[0] + 1),
+        (f"kNN self0 800 in 800, k {cfg.pyramid.knn[0] + 1}", level1, level1, cfg.pyramid.knn[0] + 1),
+        (f"kNN normals {drawn.size} in {vox.shape[0]}, k {cfg.normal_k}", vox[drawn], vox, cfg.normal_k),
+    ]
+    enabled = fastgeom.enabled()
+    print(f"libraries vs our kernels, {repeats} repeats, 1 thread, median wall ms (thread CPU ms)")
+    print(f"  {'job':38s} {'ours (C)':>14s} {'cKDTree':>14s} {'faiss Flat':>14s} {'numpy path':>14s}")
+
+    def cell(fn: Callable[[], object]) -> str:
+        median, _, cpu = timings_ms(fn, repeats)
+        return f"{median:7.2f} ({cpu:5.2f})"
+
+    for name, *job in searches:
+        ours = cell(partial(fastgeom.knn, *job)) if enabled else "not built"
+        libs = " ".join(f"{cell(partial(fn, *job)):>14s}" for fn in (tree, flat, numpy_path))
+        print(f"  {name:38s} {ours:>14s} {libs}")
+
+    def numpy_fps(points: np.ndarray, n: int):
+        with fastgeom.numpy_only():
+            return farthest_point_sampling(points, n)
+
+    def numpy_normals():
+        with fastgeom.numpy_only():
+            return estimate_normals(vox, k=cfg.normal_k, at=drawn)
+
+    others = [
+        ("FPS 800 of 3000", lambda: fastgeom.fps(level0, 800), lambda: numpy_fps(level0, 800)),
+        ("FPS 300 of 800", lambda: fastgeom.fps(level1, 300), lambda: numpy_fps(level1, 300)),
+        (
+            f"normals at {drawn.size} (kNN + PCA)",
+            lambda: estimate_normals(vox, k=cfg.normal_k, at=drawn),
+            numpy_normals,
+        ),
+    ]
+    for name, fast, slow in others:
+        ours = cell(fast) if enabled else "not built"
+        print(f"  {name:38s} {ours:>14s} {'-':>14s} {'-':>14s} {cell(slow):>14s}")
+
+
+def parse_args(argv: list[str]) -> tuple[int, bool]:
+    """(repeats, libraries) from [--repeats N] [--code CHECKOUT] [--libraries] (--code is read before
+    the imports)."""
+    # Three options; a parser library would be more code than the script needs.
+    repeats, libraries = 30, False
     rest = list(argv)
     while rest:
+        if rest[0] == "--libraries":
+            libraries, rest = True, rest[1:]
+            continue
         if len(rest) >= 2 and rest[0] == "--repeats" and rest[1].isdigit():
             repeats = int(rest[1])
         elif len(rest) >= 2 and rest[0] == "--code":
             pass
         else:
-            raise SystemExit("usage: python bench/bench_preprocess.py [--repeats N] [--code CHECKOUT]")
+            raise SystemExit(
+                "usage: python bench/bench_preprocess.py [--repeats N] [--code CHECKOUT] [--libraries]"
+            )
         rest = rest[2:]
-    return repeats
+    return repeats, libraries
 
 
 def _served_widths() -> object | None:
@@ -182,7 +257,7 @@ def _served_widths() -> object | None:
 def main(argv: list[str] | None = None) -> None:
     """Run the benchmark and print one line per stage."""
     argv = sys.argv[1:] if argv is None else argv
-    repeats = parse_args(argv)
+    repeats, libraries = parse_args(argv)
     cfg = PreprocessConfig()
     frame, source = load_frame()
     height, width = frame.shape
@@ -204,6 +279,11 @@ def main(argv: list[str] | None = None) -> None:
     vox_xyz, vox_rgb = voxel_downsample(cloud.xyz, cloud.rgb, voxel)
     idx = fixed_count_indices(vox_xyz.shape[0], cfg.num_points, np.random.default_rng(cfg.seed))
     level0 = vox_xyz[idx]
+    if libraries:
+        print(f"frame: {source}, {vox_xyz.shape[0]} distinct voxel points -> {cfg.num_points}")
+        library_comparison(level0, vox_xyz, np.unique(idx), repeats)
+        print(f"load average: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+        return
     stages = {
         "backproject": backproject,
         "voxel (size search + downsample)": lambda: voxel_downsample(
@@ -226,8 +306,11 @@ def main(argv: list[str] | None = None) -> None:
     print(f"code: {Path(sys.modules[preprocess_frame.__module__].__file__).parents[2]}")
     fastgeom = _fastgeom_module()
     compiled = fastgeom is not None and fastgeom.enabled()
-    print(f"compiled kernels (model.geometry._fastgeom): {'yes' if compiled else 'no, numpy only'}")
-    if compiled and hasattr(fastgeom, "cloud_enabled"):
+    if hasattr(fastgeom, "kernels_in_use"):
+        print(f"compiled kernels in use: {fastgeom.kernels_in_use()}")
+    else:
+        print(f"compiled kernels (model.geometry._fastgeom): {'yes' if compiled else 'no, numpy only'}")
+    if compiled and hasattr(fastgeom, "cloud_enabled") and not hasattr(fastgeom, "kernels_in_use"):
         print(
             f"compiled back-projection (model.geometry._fastcloud): {'yes' if fastgeom.cloud_enabled() else 'no'}"
         )
