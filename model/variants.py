@@ -3,6 +3,9 @@
     paper           the authors' configuration (spec 3.3, 4): 29.94 M encoder parameters, 3.8 GMAC/frame.
     cpu             the served model for 2-core CPU serving: a narrow, shallow encoder and a 2-head CSCC
                     keeping 64 pairs (measured figures at CPU_ENCODER).
+    cpu_fast        the cpu networks on a smaller input (1500 points, pyramid levels 1-2 of 400 / 200 points,
+                    8 reducer neighbours): the candidate within encoder + SCC <= 20 ms on one core (issue 15;
+                    figures at CPU_FAST_PREPROCESS). The cpu checkpoint's weights load into it unchanged.
     test            tiny, for unit tests.
     attention, no_scc, no_correlation
                     the paper's Table II reranker ablations on the cpu encoder (so they train on CPU).
@@ -16,6 +19,7 @@ from dataclasses import dataclass, field, replace
 
 from model.encoders.config import EncoderConfig
 from model.geometry.preprocess import PreprocessConfig
+from model.geometry.pyramid import PyramidConfig
 from model.rerankers.config import RerankerConfig
 
 __all__ = [
@@ -108,6 +112,13 @@ CPU_RERANKER = RerankerConfig(
     init_std=None,
 )
 
+CPU_FAST_ENCODER = replace(CPU_ENCODER, reducer_neighbours=(8, 8, None, None))
+# FIGURES
+CPU_FAST_PREPROCESS = PreprocessConfig(
+    num_points=1500,
+    pyramid=PyramidConfig(sizes=(400, 200, 100, 40, 20), knn=(98, 50, 20, 10, 10)),
+)
+
 TEST_ENCODER = EncoderConfig(
     embed_dims=(16, 32, 32, 32),
     heads=(1, 1, 2, 2),
@@ -130,6 +141,7 @@ def _variants() -> dict[str, ModelConfig]:
     return {
         "paper": ModelConfig("paper", PAPER_ENCODER, _reranker(PAPER_ENCODER)),
         "cpu": cpu,
+        "cpu_fast": ModelConfig("cpu_fast", CPU_FAST_ENCODER, CPU_RERANKER, CPU_FAST_PREPROCESS),
         "test": ModelConfig(
             "test",
             TEST_ENCODER,

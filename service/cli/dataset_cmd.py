@@ -80,6 +80,10 @@ def build(
         list[str] | None,
         typer.Option(help="Build only the first part of a scene in time order: scene=fraction (repeatable)."),
     ] = None,
+    variant: Annotated[
+        str | None,
+        typer.Option(help="Preprocess the frames as this model variant does (model.variants; default: 3000 points)."),
+    ] = None,
     keyframe_threshold: Annotated[float, typer.Option(help="T_c: keep a frame below this overlap.")] = 0.5,
     keyframe_metric: Annotated[
         str, typer.Option(help="Keyframe overlap: iou (paper) or intersection_over_max (authors' code).")
@@ -109,6 +113,7 @@ def build(
     from model.data.build.pipeline import run
     from model.data.errors import DatasetFormatError, UnknownSourceError
     from model.geometry.errors import GeometryError
+    from model.variants import get_variant
 
     groups = tuple(
         tuple(name.strip() for name in value.split(",") if name.strip()) for value in (similar or [])
@@ -138,6 +143,7 @@ def build(
             workers=workers,
             progress=show_progress,
             head=_parse_heads(head or []),
+            **({} if variant is None else {"preprocess": get_variant(variant).preprocess}),
         )
         # SIGTERM (a job scheduler, `kill`) unwinds like Ctrl-C, so temporary scene folders are removed
         # and worker processes stopped; finished scenes stay and a re-run continues from them.
@@ -146,7 +152,7 @@ def build(
             report = run(cfg)
         finally:
             signal.signal(signal.SIGTERM, previous)
-    except (DatasetFormatError, BuildError, GeometryError, UnknownSourceError) as error:
+    except (DatasetFormatError, BuildError, GeometryError, UnknownSourceError, KeyError) as error:
         raise _fail(error) from None
     except KeyboardInterrupt:
         typer.echo("interrupted; finished scenes are kept, re-run the command to continue", err=True)
