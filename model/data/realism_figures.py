@@ -127,8 +127,8 @@ def write_figures(report: dict[str, object], out: Path) -> list[Path]:
         mid = 0.5 * (bins[:-1] + bins[1:])
         y = np.array([np.nan if v is None else v for v in noise["median"]])
         ax.plot(mid, y, marker="o", ms=3, label=name, **style)
-    ax.set_xlabel("depth (m)")
-    ax.set_ylabel("axial noise: plane-fit residual / cos(incidence), median (mm)")
+    ax.set_ylabel("axial noise, median (mm)")
+    ax.set_xlabel("depth (m); noise = plane-fit residual / cos(incidence)")
     ax.set_yscale("log")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
@@ -174,7 +174,7 @@ def write_figures(report: dict[str, object], out: Path) -> list[Path]:
         ("median range (m)", ("depth", "range_m", "p50")),
         ("room extent, major (m)", ("room", "extent_m", "major")),
     )
-    paths.append(_bar_panels(series, panels, out / "colour_geometry.png", plt))
+    paths.append(_bar_panels(series, panels, out / "colour_geometry.png", plt, tuple(report["photoreal"])))
 
     # 4. Camera.
     panels = (
@@ -201,7 +201,7 @@ def write_figures(report: dict[str, object], out: Path) -> list[Path]:
     return paths
 
 
-def _bar_panels(series, panels, path: Path, plt) -> Path:  # noqa: ANN001 - matplotlib module
+def _bar_panels(series, panels, path: Path, plt, report_photoreal=()) -> Path:  # noqa: ANN001 - matplotlib
     cols = 4
     rows = (len(panels) + cols - 1) // cols
     fig, axes = plt.subplots(rows, cols, figsize=(13, 2.9 * rows))
@@ -213,7 +213,17 @@ def _bar_panels(series, panels, path: Path, plt) -> Path:  # noqa: ANN001 - matp
             for key in keys:
                 q = q.get(key) if isinstance(q, dict) else None
             values.append(np.nan if q is None else q)
-        colours = ["k" if n == "synthetic" else "0.6" if n.startswith("synthetic") else "C0" for n in names]
+        photoreal = set(report_photoreal)
+        colours = [
+            "k"
+            if n == "synthetic"
+            else "0.6"
+            if n.startswith("synthetic")
+            else "C2"
+            if n in photoreal
+            else "C0"
+            for n in names
+        ]
         ax.bar(range(len(series)), values, color=colours)
         ax.set_xticks(range(len(series)), names, rotation=35, ha="right", fontsize=6)
         ax.set_title(title, fontsize=9)

@@ -79,19 +79,24 @@ class AugmentConfig:
     contrast: float = 0.0
     min_keep: float = 0.7
     attempts: int = 4
+    # Share of frames that get the point-set changes (the rest take the light path and keep their
+    # cached pyramid): re-deriving costs ~50 ms of CPU per frame, 1 + 2P frames per sample.
+    point_set_share: float = 1.0
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.crop <= 1.0 or not 0.0 < self.crop_min_area <= 1.0:
             raise ValueError("crop must lie in [0, 1] and crop_min_area in (0, 1]")
         if not 0.0 <= self.point_dropout < 1.0 or not 0.0 < self.min_keep <= 1.0:
             raise ValueError("point_dropout must lie in [0, 1) and min_keep in (0, 1]")
+        if not 0.0 <= self.point_set_share <= 1.0:
+            raise ValueError("point_set_share must lie in [0, 1]")
         if min(self.view_shift_m, self.view_turn_deg, self.holes, self.depth_noise) < 0:
             raise ValueError("view_shift_m, view_turn_deg, holes and depth_noise must be >= 0")
 
     @property
     def changes_point_set(self) -> bool:
         """True when some enabled augmentation changes the point set (the cached pyramid is not valid)."""
-        return self.enabled and (
+        changes = (
             self.view_shift_m > 0
             or self.view_turn_deg > 0
             or self.crop > 0
@@ -99,6 +104,7 @@ class AugmentConfig:
             or self.point_dropout > 0
             or self.depth_noise > 0
         )
+        return self.enabled and self.point_set_share > 0 and changes
 
 
 def safe_coverage(min_keep: float, positive_threshold: float = 0.2) -> float:
@@ -224,7 +230,7 @@ def augment_frame(
     with ``preprocess`` (the model's PreprocessConfig; its num_points and pyramid must be the training
     ones). Deterministic for a given rng state.
     """
-    if not cfg.changes_point_set:
+    if not cfg.changes_point_set or (cfg.point_set_share < 1.0 and rng.random() >= cfg.point_set_share):
         return AugmentedFrame(augment_points(points, cfg, rng), None, 1.0)
     preprocess = preprocess or PreprocessConfig()
     # Repeated points (frames short of distinct voxels) are one point: removals act on distinct ones.

@@ -119,6 +119,14 @@ def test_depth_noise_follows_the_measured_real_noise() -> None:
     assert abs(np.mean(out.points[:, 2] - 3.0)) < 0.1 * sigma
 
 
+def test_point_set_share_sends_the_other_frames_down_the_light_path() -> None:
+    points = _wall_points()
+    cfg = AugmentConfig(point_dropout=0.1, point_set_share=0.3)
+    light = [augment_frame(points, cfg, np.random.default_rng(s)).tables is None for s in range(40)]
+    assert 0.45 < np.mean(light) < 0.9  # about 70 % light
+    assert not AugmentConfig(point_dropout=0.1, point_set_share=0.0).changes_point_set
+
+
 def test_min_keep_bounds_the_overlap_a_positive_can_lose() -> None:
     assert safe_coverage(0.7, 0.2) == pytest.approx(0.44)
     points = _wall_points()
