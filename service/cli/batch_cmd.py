@@ -51,6 +51,40 @@ def _fail(message: str, exit_code: int, as_json: bool, **extra: Any) -> None:
     raise typer.Exit(exit_code)
 
 
+def _batch_on_ray(path, map_id, out, source, stride, limit, top_n, top_k, rerank, pose, as_json, progress,
+                  store, model_dir, actors, address, num_cpus) -> None:
+    """`--engine ray` (service.cluster.batch_engine): same inputs, output lines and exit codes 0-2."""
+    try:
+        from service.cluster.batch_engine import BatchEngineError, BatchJob, PipelineConfig, run_job
+        from service.cluster.ray_session import RaySessionConfig
+    except ImportError as exc:
+        _fail(f"{exc} (--engine ray needs the `cluster` extra)", EXIT_BAD_INPUT, as_json)
+    from service.cli.batch_inputs import BatchInputError
+    from service.errors import ServiceError
+    from service.settings import Settings
+
+    overrides = {"store": store, "model_dir": model_dir}
+    # One worker thread per actor (Ray runs the actors in parallel); the map version stays the one opened.
+    settings = Settings(**{k: v for k, v in overrides.items() if v is not None}, worker_threads=1,
+                        refresh_interval_s=0)
+    job = BatchJob(map_id, str(path), source, stride, limit, top_n, top_k, rerank, pose)
+    try:
+        summary = run_job(settings, job, PipelineConfig(actors=actors), RaySessionConfig(address, num_cpus),
+                          out, progress)
+    except (BatchInputError, ServiceError) as exc:
+        _fail(str(exc), EXIT_BAD_INPUT, as_json)
+    except BatchEngineError as exc:  # lines written so far stay; a rerun resumes after them
+        _fail(f"the Ray job failed: {exc}", EXIT_SERVER, as_json)
+    if as_json:
+        typer.echo(json.dumps(summary))
+    else:
+        typer.echo(f"{summary['answered']} new of {summary['queries']} queries in {summary['seconds']} s "
+                   f"({summary['queries_per_s']} q/s, {summary['resumed_after']} kept from an earlier run): "
+                   f"{summary['localized']} localized, {summary['not_localized']} not localized, "
+                   f"{summary['errors']} errors -> {out}")
+    raise typer.Exit(summary["exit_code"])
+
+
 def batch(
     path: Annotated[
         Path,
@@ -84,8 +118,27 @@ def batch(
         bool, typer.Option("--progress/--no-progress", help="Progress bar on stderr.")
     ] = True,
     as_json: Annotated[bool, typer.Option("--json", help="Print the summary as one JSON object.")] = False,
+    engine: Annotated[
+        str, typer.Option(help="plain (a server, over gRPC) or ray (a Ray Data job on --store; resumable).")
+    ] = "plain",
+    store: Annotated[
+        Path | None, typer.Option(help="--engine ray: the map store folder [PLACEREC_STORE].")
+    ] = None,
+    model_dir: Annotated[
+        Path | None, typer.Option(help="--engine ray: exported model folder [PLACEREC_MODEL_DIR].")
+    ] = None,
+    actors: Annotated[int, typer.Option(min=1, help="--engine ray: recognizer actors.")] = 1,
+    address: Annotated[
+        str | None, typer.Option(help="--engine ray: Ray cluster to join; none starts one here.")
+    ] = None,
+    num_cpus: Annotated[int | None, typer.Option(min=1, help="--engine ray, local Ray: CPUs.")] = None,
 ) -> None:
     """Localize many query frames over gRPC (LocalizeStream) and write JSON lines of results."""
+    if engine == "ray":
+        _batch_on_ray(path, map_id, out, source, stride, limit, top_n, top_k, rerank, pose, as_json,
+                      progress, store, model_dir, actors, address, num_cpus)
+    if engine != "plain":
+        _fail("--engine must be plain or ray", EXIT_BAD_INPUT, as_json)
     import grpc
 
     from proto.placerec.v1 import placerec_pb2 as pb

@@ -132,3 +132,21 @@ def run(settings, engine: ServeEngineConfig, session: RaySessionConfig) -> None:
                 serve.shutdown()
         finally:
             stop_ray()
+
+
+def app(args: dict[str, str]):  # -> ray.serve Application
+    """The application builder for a Serve config file (``import_path: service.cluster.serve_engine:app``,
+    e.g. KubeRay's serveConfigV2): settings from the ``PLACEREC_*`` environment of the process that
+    builds it, the deployment from `args` (replicas, max_replicas, replica_cpus; strings are fine)."""
+    from service.settings import Settings
+
+    def number(key: str, kind):
+        return kind(args[key]) if key in args and args[key] not in (None, "") else None
+
+    cpus = number("replica_cpus", float)
+    engine = ServeEngineConfig(
+        replicas=number("replicas", int) or 1,
+        max_replicas=number("max_replicas", int),
+        replica_cpus=1.0 if cpus is None else cpus,
+    )
+    return build_deployment(Settings(), engine)

@@ -14,6 +14,7 @@ import re
 import shutil
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -44,8 +45,11 @@ def run_in_loopback_namespace(checks: str, timeout_s: float) -> None:
         pytest.skip(reason)
     env = dict(os.environ, **{IN_NAMESPACE: "1"})
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    # A base folder of its own: pytest's default one is pruned by every other pytest run on the machine,
+    # which would delete the store under a running Ray job.
+    basetemp = tempfile.mkdtemp(prefix=f"placerec-{Path(checks).stem}-")
     inner = [sys.executable, "-m", "pytest", "-q", "-x", "-rs", "-p", "no:cacheprovider", "-p", "no:xdist",
-             "-o", "python_files=*_checks.py", str(Path(__file__).parent / checks)]
+             "--basetemp", basetemp, "-o", "python_files=*_checks.py", str(Path(__file__).parent / checks)]
     script = "ip link set lo up && exec " + " ".join(f"'{a}'" for a in inner)
     try:
         done = subprocess.run(
@@ -55,6 +59,8 @@ def run_in_loopback_namespace(checks: str, timeout_s: float) -> None:
     except subprocess.TimeoutExpired as exc:
         pytest.fail(f"{checks} did not finish in {timeout_s:.0f} s:\n{(exc.stdout or b'')[-4000:]!r}")
     output = done.stdout + done.stderr
+    if done.returncode == 0:
+        shutil.rmtree(basetemp, ignore_errors=True)  # kept when it failed, for its logs
     if done.returncode == 5 or (done.returncode == 0 and " passed" not in output):
         found = re.findall(r"SKIPPED \[\d+\] [^:]+:\d+: (.*)", output)
         pytest.skip(found[0] if found else f"nothing ran in {checks}")

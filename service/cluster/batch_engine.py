@@ -1,0 +1,281 @@
+"""`placerec batch --engine ray`: localize many queries on a Ray Data pipeline against the map store.
+
+    read   (Ray tasks)        query i -> its frame (a dataset reader, or a line of a frame file), encoded
+                              for the wire exactly as the plain `placerec batch` sends it
+    answer (an actor pool)    each actor holds a `Recognizer`: the ONNX sessions and the map's view, opened
+                              once; decode -> preprocess -> embed -> search -> rerank -> pose, the same
+                              code the server runs
+    write  (the driver)       JSON lines in input order, the plain batch's format, one flushed line each
+
+Embedding and matching share one actor, not two pools: `Recognizer.localize` is the server's one code
+path from frame to answer (so the answers are the server's), and what would cross between the two
+stages (the network input and the decoded frame for the pose) is larger than the frame itself.
+
+Resumable: beside OUT a small ``OUT.job.json`` names the job (map, input, options); a rerun of the same
+job keeps OUT's complete lines (a prefix, since lines are written in order), drops a torn last line,
+and queries only the rest, so a killed run resumes without duplicating rows. Another job overwrites.
+"""
+
+from __future__ import annotations
+
+import json
+import pickle
+from collections.abc import Callable, Iterator
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+class BatchEngineError(RuntimeError):
+    """The Ray job failed as a whole (an actor could not open the model or store, a worker died...)."""
+
+
+@dataclass(frozen=True)
+class BatchJob:
+    """What a batch computes: the same job (all fields equal) may resume an earlier run's output."""
+
+    map_id: str
+    path: str
+    source: str | None
+    stride: int
+    limit: int | None
+    top_n: int
+    top_k: int
+    rerank: bool
+    pose: bool
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Ray Data sizing: `actors` recognizers (each holds the model and the map), `actor_cpus` reserved per
+    actor, `rows_per_block` queries per block (a block is the unit that streams back and is written: small
+    blocks keep the output, and with it the resume point, close behind the work done; a query takes
+    ~0.1-1 s, far more than a block's overhead)."""
+
+    actors: int = 1
+    actor_cpus: float = 1.0
+    rows_per_block: int = 1
+
+
+def job_file(out: Path) -> Path:
+    return out.with_name(out.name + ".job.json")
+
+
+def resume_point(out: Path, job: BatchJob) -> int:
+    """How many leading result lines of `out` this job keeps (0: start over); trims a torn last line."""
+    if not out.is_file() or not job_file(out).is_file():
+        return 0
+    try:
+        if json.loads(job_file(out).read_text(encoding="utf-8")) != asdict(job):
+            return 0
+    except (OSError, json.JSONDecodeError):
+        return 0
+    keep, offset = 0, 0
+    with out.open("rb") as handle:
+        for raw in handle:
+            if not raw.endswith(b"\n"):
+                break  # torn by the kill
+            try:
+                line = json.loads(raw)
+            except json.JSONDecodeError:
+                break
+            if line.get("index") != keep:
+                break
+            keep += 1
+            offset += len(raw)
+    with out.open("r+b") as handle:
+        handle.truncate(offset)
+    return keep
+
+
+def query_refs(job: BatchJob) -> list[dict[str, Any]]:
+    """One small row per query (where to read it), in input order; raises BatchInputError."""
+    from service.cli.batch_inputs import BatchInputError, frame_files, from_source
+
+    path = Path(job.path)
+    if job.source:
+        count = from_source(job.source, path, stride=job.stride, limit=job.limit).count
+        return [{"index": i, "file": "", "at": i * job.stride} for i in range(count)]
+    rows: list[dict[str, Any]] = []
+    for f in frame_files(path):
+        if f.suffix == ".jsonl":
+            offset = 0
+            with f.open("rb") as handle:
+                for raw in handle:
+                    if raw.strip():
+                        rows.append({"index": len(rows), "file": str(f), "at": offset})
+                    offset += len(raw)
+        else:
+            from service.cli.batch_inputs import _json_frames
+
+            rows.extend({"index": len(rows) + k, "file": str(f), "at": k} for k in range(len(_json_frames(f))))
+    if not rows:
+        raise BatchInputError(f"{path}: no frames")
+    return rows
+
+
+def read_queries(batch: dict[str, np.ndarray], job: BatchJob) -> dict[str, list]:
+    """Ray Data task: rows {index, file, at} -> {index, frame_id, known_pose (JSON), frame (pickled)}."""
+    from service.cli.batch_inputs import _json_frames, frame_from_json, from_source
+
+    refs = list(zip(batch["index"].tolist(), batch["file"].tolist(), batch["at"].tolist(), strict=True))
+    if job.source:
+        queries = list(from_source(job.source, Path(job.path), indices=[at for _, _, at in refs]).frames)
+    else:
+        queries = []
+        for _, file, at in refs:
+            if file.endswith(".jsonl"):
+                with open(file, "rb") as handle:
+                    handle.seek(at)
+                    queries.append(frame_from_json(json.loads(handle.readline()), f"{file}@{at}"))
+            else:
+                queries.append(frame_from_json(_json_frames(Path(file))[at], f"{file}[{at}]"))
+    return {
+        "index": [i for i, _, _ in refs],
+        "frame_id": [q.frame.frame_id or "" for q in queries],
+        "known_pose": [json.dumps(q.known_pose) for q in queries],
+        "frame": [pickle.dumps(q.frame) for q in queries],
+    }
+
+
+class AnswerActor:
+    """Ray Data actor: one recognizer (model + maps, opened once), localizing batches of queries."""
+
+    def __init__(self, settings, job: BatchJob) -> None:
+        from service.recognizer import Recognizer
+
+        self.job = job
+        self.recognizer = Recognizer.open(settings)
+
+    def __call__(self, batch: dict[str, np.ndarray]) -> dict[str, list]:
+        from service.errors import ServiceError
+        from service.grpc.result_messages import localize_response, localize_response_dict
+
+        lines = []
+        for index, frame_id, known, blob in zip(
+            batch["index"].tolist(), batch["frame_id"], batch["known_pose"], batch["frame"], strict=True
+        ):
+            line: dict[str, Any] = {"index": int(index), "frame_id": frame_id or None, "known_pose": json.loads(known)}
+            try:
+                result = self.recognizer.localize(
+                    self.job.map_id,
+                    pickle.loads(blob),
+                    top_n=self.job.top_n or None,
+                    top_k=self.job.top_k or None,
+                    rerank=self.job.rerank,
+                    return_pose=self.job.pose,
+                )
+                # Through the gRPC message, so the numbers are rounded as the plain batch receives them.
+                line.update(localize_response_dict(localize_response(result)))
+            except ServiceError as exc:
+                line["error"] = {"code": exc.grpc_code, "message": exc.message, "field": exc.field or None}
+            lines.append(json.dumps(line))
+        return {"index": batch["index"].tolist(), "line": lines}
+
+
+def run_pipeline(
+    settings, job: BatchJob, pipeline: PipelineConfig, out: Path, on_line: Callable[[dict], None]
+) -> tuple[int, int]:
+    """Answer the job's queries not yet in `out` and append them in input order; `on_line(result)` sees
+    each line as written. Returns (queries in the job, lines kept from an earlier run)."""
+    import ray.data
+
+    refs = query_refs(job)
+    kept = resume_point(out, job)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if kept == 0:
+        out.write_bytes(b"")
+        job_file(out).write_text(json.dumps(asdict(job)), encoding="utf-8")
+    todo = refs[kept:]
+    if not todo:
+        return len(refs), kept
+    ctx = ray.data.DataContext.get_current()
+    ctx.execution_options.preserve_order = True
+    blocks = max(1, -(-len(todo) // pipeline.rows_per_block))
+    ds = ray.data.from_items(todo, override_num_blocks=blocks)
+    ds = ds.map_batches(read_queries, fn_kwargs={"job": job}, batch_size=pipeline.rows_per_block)
+    ds = ds.map_batches(
+        AnswerActor,
+        fn_constructor_kwargs={"settings": settings, "job": job},
+        batch_size=pipeline.rows_per_block,
+        compute=ray.data.ActorPoolStrategy(size=pipeline.actors),
+        num_cpus=pipeline.actor_cpus,
+    )
+    pending: dict[int, str] = {}
+    next_index = kept
+    with out.open("a", encoding="utf-8") as sink:
+        for row in _rows(ds):
+            pending[int(row["index"])] = row["line"]
+            while next_index in pending:  # preserve_order keeps it; this keeps it regardless
+                text = pending.pop(next_index)
+                sink.write(text + "\n")
+                sink.flush()
+                on_line(json.loads(text))
+                next_index += 1
+    return len(refs), kept
+
+
+def _rows(ds) -> Iterator[dict[str, Any]]:
+    for batch in ds.iter_batches(batch_size=None, batch_format="numpy"):
+        for index, line in zip(batch["index"].tolist(), batch["line"].tolist(), strict=True):
+            yield {"index": index, "line": line}
+
+
+def run_job(settings, job: BatchJob, pipeline: PipelineConfig, session, out: Path, progress: bool) -> dict:
+    """Start (or join) Ray, run the pipeline, and summarise OUT as the plain batch does (exit_code 0: all
+    answered, 1: some lines carry errors). `session`: a RaySessionConfig."""
+    import time
+
+    from service.cluster.ray_session import start_ray, stop_ray
+
+    counts = {"LOCALIZED": 0, "NOT_LOCALIZED": 0, "errors": 0}
+    server_ms: list[float] = []
+
+    def count(line: dict) -> None:
+        if "error" in line:
+            counts["errors"] += 1
+        else:
+            counts[line["status"]] += 1
+            server_ms.append(line["timing_ms"].get("total", 0.0))
+
+    start_ray(session)
+    try:
+        import ray.data
+        import ray.exceptions
+
+        ray.data.DataContext.get_current().enable_progress_bars = progress
+        started = time.perf_counter()
+        try:
+            total, kept = run_pipeline(settings, job, pipeline, out, count)
+        except ray.exceptions.RayError as exc:
+            # Ray's message is long (the remote traceback); its last line names the user-code failure.
+            lines = [line for line in str(exc).strip().splitlines() if line.strip()]
+            raise BatchEngineError(lines[-1] if lines else type(exc).__name__) from exc
+        elapsed = time.perf_counter() - started
+    finally:
+        stop_ray()
+    answered = counts["LOCALIZED"] + counts["NOT_LOCALIZED"] + counts["errors"]
+    ordered = sorted(server_ms)
+
+    def pct(q: float) -> float | None:
+        return round(ordered[min(len(ordered) - 1, int(round(q / 100 * (len(ordered) - 1))))], 2) if ordered else None
+
+    return {
+        "ok": counts["errors"] == 0,
+        "engine": "ray",
+        "queries": total,
+        "resumed_after": kept,
+        "answered": answered,
+        "localized": counts["LOCALIZED"],
+        "not_localized": counts["NOT_LOCALIZED"],
+        "errors": counts["errors"],
+        "seconds": round(elapsed, 3),
+        "queries_per_s": round(answered / elapsed, 2) if elapsed > 0 and answered else None,
+        "server_ms_p50": pct(50),
+        "server_ms_p99": pct(99),
+        "out": str(out),
+        "map": job.map_id,
+        "exit_code": 1 if counts["errors"] else 0,
+    }
