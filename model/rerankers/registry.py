@@ -7,7 +7,7 @@ from collections.abc import Callable
 from model.rerankers.attention import AttentionReranker
 from model.rerankers.base import Reranker
 from model.rerankers.config import KINDS, RerankerConfig
-from model.rerankers.cscpr import CSCPRReranker
+from model.rerankers.scc_cscc import CSCPRReranker
 
 RERANKERS: dict[str, Callable[[RerankerConfig], Reranker]] = {
     "cscc": CSCPRReranker,
