@@ -48,6 +48,7 @@ from model.geometry.preprocess import (
 from model.geometry.rgbd import depth_to_points
 from model.geometry.sampling import farthest_point_sampling
 from model.geometry.voxel import voxel_downsample
+from service.settings import shipped_model_dir
 
 REFERENCE = Path(__file__).parent / "data" / "preprocess_reference.npz"
 
@@ -392,11 +393,12 @@ for name in t.SYNTHETIC_CASES:
 np.savez(sys.argv[3], **out)
 """
 
-SERVED_MODEL = Path(__file__).resolve().parents[2] / "model" / "weights" / "cpu"
+SERVED_MODEL = shipped_model_dir()  # the model the service runs by default
 
 
 @pytest.mark.skipif(
-    not (SERVED_MODEL / "encoder.onnx").exists(), reason="no exported model in model/weights/cpu"
+    not (SERVED_MODEL / "encoder.onnx").exists(),
+    reason="the shipped model (model/weights/cpu) is not present",
 )
 def test_the_numpy_path_in_a_fresh_process_matches_the_reference_and_the_compiled_path(
     tmp_path: Path,
