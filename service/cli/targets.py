@@ -173,21 +173,15 @@ class StoreTarget:
 
     def create_map(self, map_id: str) -> dict[str, Any]:
         """Create an empty map."""
-        from service.rest.convert import map_out
-
-        return map_out(self._call(self._recognizer.create_map, map_id)).model_dump()
+        return self._call(self._recognizer.create_map, map_id).to_json()
 
     def list_maps(self) -> list[dict[str, Any]]:
         """Every map of the store."""
-        from service.rest.convert import map_out
-
-        return [map_out(m).model_dump() for m in self._call(self._recognizer.list_maps)]
+        return [m.to_json() for m in self._call(self._recognizer.list_maps)]
 
     def describe_map(self, map_id: str) -> dict[str, Any]:
         """One map."""
-        from service.rest.convert import map_out
-
-        return map_out(self._call(self._recognizer.describe_map, map_id)).model_dump()
+        return self._call(self._recognizer.describe_map, map_id).to_json()
 
     def delete_map(self, map_id: str) -> None:
         """Delete a map."""
@@ -195,15 +189,11 @@ class StoreTarget:
 
     def ingest(self, map_id: str, frames: list[FrameInput]) -> dict[str, Any]:
         """Add frames in one commit."""
-        from service.rest.convert import ingest_out
-
-        return ingest_out(self._call(self._recognizer.ingest, map_id, frames), {}).model_dump()
+        return self._call(self._recognizer.ingest, map_id, frames).to_json()
 
     def localize(self, map_id: str, frame: FrameInput, **options: Any) -> dict[str, Any]:
         """Localize one frame."""
-        from service.rest.convert import localize_out
-
-        return localize_out(self._call(self._recognizer.localize, map_id, frame, **options)).model_dump()
+        return self._call(self._recognizer.localize, map_id, frame, **options).to_json()
 
     def export_map(self, map_id: str, path: Path) -> Path:
         """Write a map to an export file."""
@@ -211,9 +201,7 @@ class StoreTarget:
 
     def import_map(self, path: Path, map_id: str) -> dict[str, Any]:
         """Create a map from an export file."""
-        from service.rest.convert import map_out
-
-        return map_out(self._call(self._recognizer.import_map, path, map_id)).model_dump()
+        return self._call(self._recognizer.import_map, path, map_id).to_json()
 
 
 def open_target(url: str | None, store: Path | None, model_dir: Path | None, api_key: str | None):

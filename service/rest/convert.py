@@ -15,11 +15,8 @@ from service.rest.models import (
     IngestOut,
     LocalizeOut,
     MapOut,
-    MatchOut,
-    PoseEvidenceOut,
 )
-from service.rest.models import FrameOutcome as FrameOutcomeOut
-from service.results import FrameMeta, IngestResult, LocalizeResult, MapSummary, PoseEvidence
+from service.results import FrameMeta, IngestOutcome, IngestResult, LocalizeResult, MapSummary
 
 
 def b64(value: str | None, field: str) -> bytes | None:
@@ -59,34 +56,12 @@ def map_out(summary: MapSummary) -> MapOut:
     return MapOut(**summary.__dict__)
 
 
-def ingest_out(result: IngestResult, rejected_before: dict[int, FrameOutcomeOut]) -> IngestOut:
-    """IngestResult (+ frames rejected while decoding their JSON) -> response body, in request order."""
-    outcomes: list[FrameOutcomeOut] = []
+def ingest_out(result: IngestResult, rejected_before: dict[int, IngestOutcome]) -> IngestOut:
+    """IngestResult (+ frames rejected while decoding their JSON, by request index) -> response body."""
     it = iter(result.outcomes)
     total = len(result.outcomes) + len(rejected_before)
-    for index in range(total):
-        if index in rejected_before:
-            outcomes.append(rejected_before[index])
-            continue
-        o = next(it)
-        outcomes.append(
-            FrameOutcomeOut(
-                index=index,
-                frame_id=o.frame_id,
-                stored=o.stored,
-                error=o.error,
-                field=o.field,
-                pose_correction=o.pose_correction,
-            )
-        )
-    stored = sum(o.stored for o in outcomes)
-    return IngestOut(
-        map_version=result.map_version,
-        stored=stored,
-        rejected=len(outcomes) - stored,
-        frames=outcomes,
-        timing_ms=result.timing_ms,
-    )
+    outcomes = [rejected_before[i] if i in rejected_before else next(it) for i in range(total)]
+    return IngestOut.model_validate(IngestResult(outcomes, result.map_version, result.timing_ms).to_json())
 
 
 def frame_out(meta: FrameMeta) -> FrameOut:
@@ -102,36 +77,6 @@ def frame_out(meta: FrameMeta) -> FrameOut:
     )
 
 
-def evidence_out(evidence: PoseEvidence) -> PoseEvidenceOut:
-    """PoseEvidence -> its response object (an empty candidate or note as null, as over gRPC)."""
-    return PoseEvidenceOut(
-        method=evidence.method,
-        candidate=evidence.candidate or None,
-        candidates_verified=evidence.candidates_verified,
-        matches=evidence.matches,
-        inliers=evidence.inliers,
-        inlier_ratio=evidence.inlier_ratio,
-        icp_fitness=evidence.icp_fitness,
-        icp_rmse=evidence.icp_rmse,
-        agreeing=evidence.agreeing,
-        note=evidence.note or None,
-    )
-
-
 def localize_out(result: LocalizeResult) -> LocalizeOut:
-    """LocalizeResult -> response body."""
-    return LocalizeOut(
-        status=result.status,  # type: ignore[arg-type]
-        matches=[
-            MatchOut(frame_id=m.frame_id, score=m.score, global_score=m.global_score, pose=list(m.pose))
-            for m in result.matches
-        ],
-        pose=None if result.pose is None else list(result.pose),
-        pose_confidence=result.pose_confidence,
-        inliers=result.inliers,
-        pose_candidate=result.pose_candidate,
-        reasons=result.reasons,
-        map_version=result.map_version,
-        timing_ms=result.timing_ms,
-        evidence=None if result.evidence is None else evidence_out(result.evidence),
-    )
+    """LocalizeResult -> response body (its JSON form, service/results.py, checked against the model)."""
+    return LocalizeOut.model_validate(result.to_json())

@@ -9,9 +9,9 @@ from service.errors import InvalidInput
 from service.rest.context import Ctx
 from service.rest.convert import frame_input, frame_out, ingest_out
 from service.rest.models import DeletedOut, FrameOut, IngestOut, IngestRequest
-from service.rest.models import FrameOutcome as FrameOutcomeOut
 from service.rest.problems import problem_response
 from service.rest.responses import ERRORS
+from service.results import IngestOutcome
 
 router = APIRouter(prefix="/v1/maps/{map_id}/frames", tags=["frames"])
 
@@ -42,14 +42,12 @@ async def ingest_frames(map_id: str, body: IngestRequest, request: Request, ctx:
     def run() -> IngestOut:
         # base64 decoding runs here, on a worker thread, so the event loop only parses JSON.
         frames = []
-        rejected: dict[int, FrameOutcomeOut] = {}
+        rejected: dict[int, IngestOutcome] = {}
         for index, item in enumerate(body.frames):
             try:
                 frames.append(frame_input(item))
             except InvalidInput as exc:
-                rejected[index] = FrameOutcomeOut(
-                    index=index, frame_id=item.frame_id, stored=False, error=exc.message, field=exc.field
-                )
+                rejected[index] = IngestOutcome(item.frame_id, False, exc.message, exc.field)
         return ingest_out(recognizer.ingest(map_id, frames, check=deadline.check), rejected)
 
     out = await ctx.call_within(deadline, "ingest", run)
