@@ -49,10 +49,20 @@ class ClientGone(ServiceError):
 
 
 class WorkQueue:
-    """At most `limit` calls of one transport running or queued on `executor` (see the module docstring)."""
+    """At most `limit` calls of one transport running or queued on `executor` (see the module docstring);
+    `work_deadline_s` is the server's deadline of a staged call (`run_staged`) whose client set none."""
 
-    def __init__(self, executor: Executor, limit: int, *, retry_after_s: int, transport: str) -> None:
+    def __init__(
+        self,
+        executor: Executor,
+        limit: int,
+        *,
+        retry_after_s: int,
+        transport: str,
+        work_deadline_s: float | None = None,
+    ) -> None:
         self._executor = executor
+        self._work_deadline_s = work_deadline_s
         self._limit = limit
         self._retry_after_s = retry_after_s
         self._transport = transport
@@ -118,3 +128,22 @@ class WorkQueue:
         if watcher is not None and watcher.done() and not watcher.cancelled():
             raise ClientGone(f"the client went away before {stage} finished")
         raise DeadlineExceeded(f"{stage} did not finish before the deadline", None)
+
+    async def run_staged(
+        self,
+        stage: str,
+        fn: Callable[..., T],
+        *args: Any,
+        deadline: Deadline | None = None,
+        gone: Callable[[], Awaitable[object]] | None = None,
+        **kwargs: Any,
+    ) -> T:
+        """`run` for work that checks its deadline between its stages (localize, ingest): ``fn(*args,
+        check=..., **kwargs)`` within `deadline` (the client's), or within `work_deadline_s` from now
+        when there is none (REST always; a gRPC call without one, per recognizer call, since a stream
+        may last longer than any one of its messages); `check` is that deadline's `check`."""
+        if deadline is None or deadline.at is None:
+            deadline = Deadline.after(self._work_deadline_s)
+        return await self.run(
+            fn, *args, deadline=deadline, stage=stage, gone=gone, check=deadline.check, **kwargs
+        )

@@ -17,6 +17,7 @@ to `ApiKeys.authorize`, which raises `Unauthenticated` / `PermissionDenied`.
 from __future__ import annotations
 
 import hmac
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
@@ -142,6 +143,14 @@ class ApiKeys:
             target = f"map {map_id!r}" if map_id is not None else "all maps"
             raise PermissionDenied(f"this API key may not {access} {target}", "authorization")
 
-    def may(self, key: str | None, map_id: str, access: Access) -> bool:
-        """Whether `key` may `access` `map_id` (for filtering lists); never raises for a known key."""
-        return any(s.covers(map_id, access) for s in self.scopes_of(key))
+    def reader(self, key: str | None, *, strict: bool = True) -> Callable[[str], bool]:
+        """Which maps `key` may see: the one filter of every listing (REST /v1/maps, gRPC ListMaps,
+        /readyz, /metrics). `strict`: a missing or unknown key raises Unauthenticated (listing maps);
+        otherwise it sees none (probes need no key)."""
+        try:
+            scopes = self.scopes_of(key)
+        except Unauthenticated:
+            if strict:
+                raise
+            return lambda _map_id: False
+        return lambda map_id: any(s.covers(map_id, "read") for s in scopes)

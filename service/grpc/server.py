@@ -123,17 +123,14 @@ async def serve(
         maximum_concurrent_rpcs=settings.grpc_max_concurrent_rpcs,
     )
     queue = WorkQueue(
-        executor, settings.work_queue_limit, retry_after_s=settings.retry_after_s, transport="gRPC"
+        executor,
+        settings.work_queue_limit,
+        retry_after_s=settings.retry_after_s,
+        transport="gRPC",
+        work_deadline_s=settings.work_deadline_s,
     )
     pb_grpc.add_PlaceRecognitionServicer_to_server(
-        PlaceRecognitionServicer(
-            recognizer,
-            queue,
-            metrics,
-            api_keys,
-            stream_window=settings.worker_threads,
-            work_deadline_s=settings.work_deadline_s,
-        ),
+        PlaceRecognitionServicer(recognizer, queue, metrics, api_keys, stream_window=settings.worker_threads),
         server,
     )
     health_servicer = health.aio.HealthServicer()

@@ -78,11 +78,9 @@ class PlaceRecognitionServicer(pb_grpc.PlaceRecognitionServicer):
         metrics: ServiceMetrics,
         api_keys: ApiKeys,
         stream_window: int = 2,
-        work_deadline_s: float | None = None,
     ) -> None:
         self._recognizer = recognizer
         self._queue = queue
-        self._work_deadline_s = work_deadline_s
         self._metrics = metrics
         self._keys = api_keys
         self._window = max(1, stream_window)
@@ -103,18 +101,20 @@ class PlaceRecognitionServicer(pb_grpc.PlaceRecognitionServicer):
     def _authorize(self, call: _Call, map_id: str | None, access: Access) -> None:
         self._keys.authorize(call.key, map_id, access)
 
-    async def _run(self, call: _Call, stage: str, fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
-        """``fn(*args, **kwargs)`` through the gRPC work queue, within the call's deadline: refused with
+    async def _run(self, call: _Call, stage: str, fn: Callable[..., T], *args: Any) -> T:
+        """``fn(*args)`` through the gRPC work queue, within the call's deadline: refused with
         RESOURCE_EXHAUSTED when the queue is full; work not yet started when the client cancels or the
         deadline passes never runs (a running stage finishes on its own; the client is answered now)."""
         call.deadline.check(stage)
-        deadline = call.deadline
-        if "check" in kwargs and deadline.at is None and self._work_deadline_s is not None:
-            # Localize and ingest (the calls that take a stage check) without a client deadline get the
-            # server's, per recognizer call: a stream may last longer than any one of its messages.
-            deadline = Deadline.after(self._work_deadline_s)
-            kwargs["check"] = deadline.check
-        return await self._queue.run(fn, *args, deadline=deadline, stage=stage, **kwargs)
+        return await self._queue.run(fn, *args, deadline=call.deadline, stage=stage)
+
+    async def _run_staged(
+        self, call: _Call, stage: str, fn: Callable[..., T], *args: Any, **kwargs: Any
+    ) -> T:
+        """`_run` for localize and ingest, which get ``check=`` (`WorkQueue.run_staged`: the client's
+        deadline, or the server's when it set none)."""
+        call.deadline.check(stage)
+        return await self._queue.run_staged(stage, fn, *args, deadline=call.deadline, **kwargs)
 
     def _finish(self, call: _Call) -> None:
         seconds = time.perf_counter() - call.started
@@ -178,10 +178,9 @@ class PlaceRecognitionServicer(pb_grpc.PlaceRecognitionServicer):
         self, request: pb.ListMapsRequest, context: grpc.aio.ServicerContext
     ) -> pb.ListMapsResponse:
         async def handle(call: _Call) -> pb.ListMapsResponse:
-            self._keys.scopes_of(call.key)  # unknown key: UNAUTHENTICATED; a known one sees what it may read
+            may_read = self._keys.reader(call.key)
             maps = await self._run(call, "list_maps", self._recognizer.list_maps)
-            visible = [m for m in maps if self._keys.may(call.key, m.map_id, "read")]
-            return pb.ListMapsResponse(maps=[out.map_info(m) for m in visible])
+            return pb.ListMapsResponse(maps=[out.map_info(m) for m in maps if may_read(m.map_id)])
 
         return await self._one_reply(context, "ListMaps", handle)
 
@@ -229,10 +228,7 @@ class PlaceRecognitionServicer(pb_grpc.PlaceRecognitionServicer):
                 if not message.frames:
                     continue
                 frames = [frame_from_proto(f) for f in message.frames]
-                # check: the recognizer runs the deadline check before each of its stages.
-                result = await self._run(
-                    call, "ingest", self._recognizer.ingest, map_id, frames, check=call.deadline.check
-                )
+                result = await self._run_staged(call, "ingest", self._recognizer.ingest, map_id, frames)
                 base = len(outcomes)
                 outcomes.extend(out.frame_outcome(o, base + k) for k, o in enumerate(result.outcomes))
                 version = result.map_version
@@ -285,7 +281,7 @@ class PlaceRecognitionServicer(pb_grpc.PlaceRecognitionServicer):
         self._authorize(call, request.map_id, "read")
         # The query's pose is documented as ignored: drop it so a stray pose cannot fail validation.
         query = dataclasses.replace(frame_from_proto(request.frame), pose=None)
-        result = await self._run(
+        result = await self._run_staged(
             call,
             "localize",
             self._recognizer.localize,
@@ -295,7 +291,6 @@ class PlaceRecognitionServicer(pb_grpc.PlaceRecognitionServicer):
             top_k=request.top_k or None,
             rerank=request.rerank if request.HasField("rerank") else True,
             return_pose=request.return_pose if request.HasField("return_pose") else True,
-            check=call.deadline.check,
         )
         return out.localize_response(result, request.request_id)
 

@@ -63,7 +63,11 @@ def create_app(
             settings.worker_threads, thread_name_prefix="placerec-rest"
         )
     queue = WorkQueue(
-        executor, settings.work_queue_limit, retry_after_s=settings.retry_after_s, transport="REST"
+        executor,
+        settings.work_queue_limit,
+        retry_after_s=settings.retry_after_s,
+        transport="REST",
+        work_deadline_s=settings.work_deadline_s,
     )
     ctx = RestContext(
         settings=settings,

@@ -10,7 +10,6 @@ from fastapi import Depends, Request
 
 from service.admission import WorkQueue
 from service.auth import Access, ApiKeys
-from service.deadline import Deadline
 from service.errors import Unavailable
 from service.metrics import ServiceMetrics
 from service.recognizer import Recognizer
@@ -44,14 +43,11 @@ class RestContext:
         gone. The request id travels along."""
         return await self.queue.run(fn, *args, gone=client_gone)
 
-    async def call_within(self, deadline: Deadline, stage: str, fn: Callable[..., T]) -> T:
-        """`call` for localize and ingest: answered DeadlineExceeded (504) once `deadline` passes (`fn`
-        passes `deadline.check` to the recognizer, which then stops at its next stage)."""
-        return await self.queue.run(fn, deadline=deadline, stage=stage, gone=client_gone)
-
-    def work_deadline(self) -> Deadline:
-        """The server's deadline for a localize or ingest request starting now."""
-        return Deadline.after(self.settings.work_deadline_s)
+    async def call_staged(self, stage: str, fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
+        """`call` for localize and ingest: ``fn(*args, check=..., **kwargs)`` within the server's
+        `work_deadline_s`, answered DeadlineExceeded (504) once it passes (the recognizer runs `check`
+        before each stage, so it stops at the next one); see `WorkQueue.run_staged`."""
+        return await self.queue.run_staged(stage, fn, *args, gone=client_gone, **kwargs)
 
 
 def get_ctx(request: Request) -> RestContext:

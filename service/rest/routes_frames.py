@@ -9,7 +9,7 @@ from service.errors import InvalidInput
 from service.rest.context import Ctx
 from service.rest.convert import frame_input, frame_out, ingest_out
 from service.rest.models import DeletedOut, FrameOut, IngestOut, IngestRequest
-from service.rest.problems import problem_response
+from service.rest.problems import no_frame_stored
 from service.rest.responses import ERRORS
 from service.results import IngestOutcome
 
@@ -37,9 +37,8 @@ async def ingest_frames(map_id: str, body: IngestRequest, request: Request, ctx:
     recognizer = ctx.require_recognizer()
     # Before base64 decoding, and on every frame sent: ingest sees only the frames that decoded.
     recognizer.check_frame_count(len(body.frames))
-    deadline = ctx.work_deadline()
 
-    def run() -> IngestOut:
+    def run(check) -> IngestOut:
         # base64 decoding runs here, on a worker thread, so the event loop only parses JSON.
         frames = []
         rejected: dict[int, IngestOutcome] = {}
@@ -48,22 +47,10 @@ async def ingest_frames(map_id: str, body: IngestRequest, request: Request, ctx:
                 frames.append(frame_input(item))
             except InvalidInput as exc:
                 rejected[index] = IngestOutcome(item.frame_id, False, exc.message, exc.field)
-        return ingest_out(recognizer.ingest(map_id, frames, check=deadline.check), rejected)
+        return ingest_out(recognizer.ingest(map_id, frames, check=check), rejected)
 
-    out = await ctx.call_within(deadline, "ingest", run)
-    if out.stored == 0:
-        errors = [o.model_dump() for o in out.frames]
-        first = next((o for o in out.frames if not o.stored), None)
-        detail = f"no frame stored; frame {first.index}: {first.error}" if first else "no frame stored"
-        return problem_response(
-            422,
-            detail,
-            slug="invalid-input",
-            field=f"frames[{first.index}].{first.field}" if first and first.field else "frames",
-            instance=request.url.path,
-            errors=errors,
-        )
-    return out
+    out = await ctx.call_staged("ingest", run)
+    return out if out.stored else no_frame_stored(out.frames, request.url.path)
 
 
 @router.get("/{frame_id:frame_id}", response_model=FrameOut, name="get_frame", responses=ERRORS)

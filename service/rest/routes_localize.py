@@ -20,9 +20,8 @@ async def localize(map_id: str, body: LocalizeRequest, request: Request, ctx: Ct
     `Settings.localize_threshold`), NOT_LOCALIZED otherwise (an answer, not an error).
     """
     recognizer = ctx.require_recognizer()
-    deadline = ctx.work_deadline()
 
-    def run() -> LocalizeOut:
+    def run(check) -> LocalizeOut:
         # base64 decoding runs here, on a worker thread, so the event loop only parses JSON.
         result = recognizer.localize(
             map_id,
@@ -31,8 +30,8 @@ async def localize(map_id: str, body: LocalizeRequest, request: Request, ctx: Ct
             top_k=body.top_k,
             rerank=body.rerank,
             return_pose=body.return_pose,
-            check=deadline.check,
+            check=check,
         )
         return localize_out(result)
 
-    return await ctx.call_within(deadline, "localize", run)
+    return await ctx.call_staged("localize", run)

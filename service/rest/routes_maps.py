@@ -24,10 +24,9 @@ async def create_map(body: CreateMapRequest, request: Request, response: Respons
 @router.get("", response_model=MapList, name="list_maps", responses=ERRORS)
 async def list_maps(request: Request, ctx: Ctx) -> MapList:
     """The maps the caller may read, sorted by name."""
-    key = bearer_key(request)
-    ctx.keys.scopes_of(key)  # 401 for a missing/unknown key even when it could read nothing
+    may_read = ctx.keys.reader(bearer_key(request))  # 401 for a missing/unknown key
     maps = await ctx.call(ctx.require_recognizer().list_maps)
-    return MapList(maps=[map_out(m) for m in maps if ctx.keys.may(key, m.map_id, "read")])
+    return MapList(maps=[map_out(m) for m in maps if may_read(m.map_id)])
 
 
 @router.get("/{map_id}", response_model=MapOut, name="describe_map", responses=ERRORS)

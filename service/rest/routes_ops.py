@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from fastapi import APIRouter, Request, Response
 
-from service.errors import ServiceError
 from service.rest.context import Ctx, RestContext, bearer_key
 from service.rest.responses import ERRORS
 
@@ -41,11 +42,6 @@ async def metrics(request: Request, ctx: Ctx) -> Response:
     return Response(content=body, media_type=content_type)
 
 
-def _reader(request: Request, ctx: RestContext):  # -> Callable[[str], bool]
+def _reader(request: Request, ctx: RestContext) -> Callable[[str], bool]:
     """Which map names the request's key may see; none for a missing or unknown key (probes need none)."""
-    key = bearer_key(request)
-    try:
-        ctx.keys.scopes_of(key)
-    except ServiceError:
-        return lambda _map_id: False
-    return lambda map_id: ctx.keys.may(key, map_id, "read")
+    return ctx.keys.reader(bearer_key(request), strict=False)

@@ -22,7 +22,7 @@ from service.frames import FrameInput
 from service.rest.context import Ctx
 from service.rest.convert import ingest_out, localize_out
 from service.rest.models import IngestOut, LocalizeOut
-from service.rest.problems import problem_response
+from service.rest.problems import no_frame_stored
 from service.rest.responses import ERRORS
 
 router = APIRouter(prefix="/v1/maps/{map_id}", tags=["points"])
@@ -103,22 +103,8 @@ async def ingest_points(
         points_rgb=rgb,
         image_size=(width, height) if width is not None and height is not None else None,
     )
-    deadline = ctx.work_deadline()
-    stored = await ctx.call_within(
-        deadline, "ingest", lambda: recognizer.ingest(map_id, [frame], check=deadline.check)
-    )
-    out = ingest_out(stored, {})
-    if out.stored == 0:
-        rejected = out.frames[0]
-        return problem_response(
-            422,
-            rejected.error or "frame rejected",
-            slug="invalid-input",
-            field=rejected.field,
-            instance=request.url.path,
-            errors=[rejected.model_dump()],
-        )
-    return out
+    out = ingest_out(await ctx.call_staged("ingest", recognizer.ingest, map_id, [frame]), {})
+    return out if out.stored else no_frame_stored(out.frames, request.url.path, in_body_list=False)
 
 
 @router.post(
@@ -153,18 +139,14 @@ async def localize_points(
         points_rgb=rgb,
         image_size=(width, height) if width is not None and height is not None else None,
     )
-    deadline = ctx.work_deadline()
-    result = await ctx.call_within(
-        deadline,
+    result = await ctx.call_staged(
         "localize",
-        lambda: recognizer.localize(
-            map_id,
-            frame,
-            top_n=top_n,
-            top_k=top_k,
-            rerank=rerank,
-            return_pose=return_pose,
-            check=deadline.check,
-        ),
+        recognizer.localize,
+        map_id,
+        frame,
+        top_n=top_n,
+        top_k=top_k,
+        rerank=rerank,
+        return_pose=return_pose,
     )
     return localize_out(result)

@@ -29,7 +29,8 @@ def test_scopes_grant_what_they_say(tmp_path) -> None:
     with pytest.raises(PermissionDenied):
         keys.authorize("site", None, "read")  # "every map" needs a * scope
     keys.authorize("ops", None, "write")
-    assert keys.may("site", "site-1", "read") and not keys.may("site", "office", "read")
+    site = keys.reader("site")
+    assert site("site-1") and not site("office")
 
 
 def test_missing_or_unknown_keys_are_unauthenticated() -> None:
