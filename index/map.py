@@ -742,7 +742,7 @@ class Map:
         memory compare instead of re-hashing.
         """
         keys = written.column("key").to_numpy()
-        stored = view._take(view.rows.positions_of_keys(keys), None)
+        stored = view.rows_at(view.rows.positions_of_keys(keys))
         for name in written.column_names:
             if not stored.column(name).equals(written.column(name)):
                 raise CorruptMapError(

@@ -289,7 +289,7 @@ class MapView:
         """features [N x C x Dc] float16 and xyz [N x C x 3] float32 of rows at `positions`, from Lance."""
         cfg = self.config
         check = self._ctx.options.verify_rows_on_read
-        table = self._take(positions, CENTRES_COLUMNS if check else CENTRES_COLUMNS[:-1])
+        table = self.rows_at(positions, CENTRES_COLUMNS if check else CENTRES_COLUMNS[:-1])
         if check:
             self._check_rows(table, "centres")
         features = fixed_to_numpy(table, "centres", np.float16, (cfg.num_centres, cfg.centre_dim))
@@ -304,7 +304,7 @@ class MapView:
         """
         self._guard()
         check = self._ctx.options.verify_rows_on_read
-        table = self._take(self._positions(frame_ids), GEOMETRY_COLUMNS if check else GEOMETRY_COLUMNS[:-1])
+        table = self.rows_at(self._positions(frame_ids), GEOMETRY_COLUMNS if check else GEOMETRY_COLUMNS[:-1])
         if check:
             self._check_rows(table, "record")
         geo = geometry_of(table)
@@ -361,15 +361,17 @@ class MapView:
     def get_frames(self, frame_ids: list[str]) -> list[FrameRecord]:
         """Full stored records of `frame_ids`, in that order, in one read."""
         self._guard()
-        table = self._take(self._positions(frame_ids), None)
+        table = self.rows_at(self._positions(frame_ids), None)
         if self._ctx.options.verify_rows_on_read:
             for group in digest_groups(self.config):
                 self._check_rows(table, group)
         return table_to_records(table, self.config)
 
-    def descriptors_of(self, keys: np.ndarray) -> np.ndarray:
-        """Global descriptors [N x D] of `keys` (verified against their digests); for index builds."""
-        return _read_descriptors(self._ctx, self.dataset, self.rows, keys)
+    def rows_at(self, positions: np.ndarray, columns: list[str] | None = None) -> pa.Table:
+        """The stored rows at storage `positions` (`rows.positions_of_keys`), in that order, as an Arrow
+        table of `columns` (None: every column) plus `key`; raises CorruptMapError when a row's key is
+        not the one the id mapping expects. Digests are not checked (see `get_frames` for that)."""
+        return _take(self._ctx, self.dataset, self.rows, positions, columns)
 
     def export(self, path: Path | str) -> Path:
         """Write this version to one portable, checksummed file (see `index.export`)."""
@@ -391,9 +393,6 @@ class MapView:
         if missing:
             raise FrameNotFound(self.name, missing, self.version)
         return np.fromiter((lookup[f] for f in frame_ids), dtype=np.int64, count=len(frame_ids))
-
-    def _take(self, positions: np.ndarray, columns: list[str] | None) -> pa.Table:
-        return _take(self._ctx, self.dataset, self.rows, positions, columns)
 
     def _check_rows(self, table: pa.Table, group: str) -> None:
         _check_rows(self._ctx, table, group)

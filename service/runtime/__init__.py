@@ -1,7 +1,8 @@
 """The serving runtime: a model folder's ONNX graphs run with ONNX Runtime and numpy only (never torch).
 
     runtime = ModelRuntime.from_dir(Path("models/cpu"), RuntimeConfig(intra_op_threads=2))
-    emb = runtime.embed(frame)                       # RGBDFrame or NetworkInput -> Embedding
+    net = preprocess_frame(frame, runtime.preprocess_config, widths=runtime.table_widths)  # as served
+    emb = runtime.embed(net)                         # NetworkInput -> Embedding
     scores = runtime.rerank(emb.centres, stored)     # [M x C], [N x M x C] -> [N]
 
 Model folder layout (written by ``placerec export`` / model.export.export_model_dir):
@@ -36,7 +37,6 @@ from service.runtime.errors import (
     InputIndexError,
     InputShapeError,
     InputTypeError,
-    InvalidFrameError,
     ModelChecksumError,
     ModelFilesMissingError,
     ModelFormatError,
@@ -44,7 +44,6 @@ from service.runtime.errors import (
     ModelMismatchError,
     NonFiniteInputError,
     RuntimeInputError,
-    TooLittleGeometryInputError,
 )
 from service.runtime.model_runtime import ModelRuntime
 
@@ -55,7 +54,6 @@ __all__ = [
     "InputIndexError",
     "InputShapeError",
     "InputTypeError",
-    "InvalidFrameError",
     "ModelChecksumError",
     "ModelFilesMissingError",
     "ModelFormatError",
@@ -65,5 +63,4 @@ __all__ = [
     "NonFiniteInputError",
     "RuntimeConfig",
     "RuntimeInputError",
-    "TooLittleGeometryInputError",
 ]

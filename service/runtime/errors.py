@@ -1,14 +1,11 @@
 """Typed errors of the serving runtime; every one is a ValueError with a message a client can read.
 
 RuntimeInputError            bad input to embed / rerank (the caller's fault: HTTP 400 / INVALID_ARGUMENT)
-    InputTypeError           not an RGBDFrame, NetworkInput or numpy array
+    InputTypeError           not a NetworkInput or numpy array
     InputShapeError          an array of the wrong rank or size for this model
     InputDtypeError          an array of a dtype that cannot be fed (e.g. float centres as int)
     NonFiniteInputError      NaN or inf in points or centres
     InputIndexError          a pyramid index outside the level it points into
-    InvalidFrameError        a frame model.geometry rejects (also a model.geometry GeometryError)
-    TooLittleGeometryInputError
-                             too few valid points (also a model.geometry TooLittleGeometryError)
 ModelLoadError               a model folder that cannot be served (the operator's fault)
     ModelFilesMissingError   the folder or one of its files does not exist
     ModelFormatError         a sidecar or graph that is not what placerec writes
@@ -18,8 +15,6 @@ InferenceError               ONNX Runtime failed on input that passed every chec
 """
 
 from __future__ import annotations
-
-from model.geometry.errors import GeometryError, TooLittleGeometryError
 
 
 class RuntimeInputError(ValueError):
@@ -44,14 +39,6 @@ class NonFiniteInputError(RuntimeInputError):
 
 class InputIndexError(RuntimeInputError):
     """A sampling-pyramid index that points outside its level."""
-
-
-class InvalidFrameError(RuntimeInputError, GeometryError):
-    """A frame the geometry preprocessing rejects (bad points, intrinsics, ...)."""
-
-
-class TooLittleGeometryInputError(RuntimeInputError, TooLittleGeometryError):
-    """Too few valid 3D points in a frame; the message says "too little geometry"."""
 
 
 class ModelLoadError(ValueError):

@@ -11,10 +11,9 @@ from typing import Any
 import numpy as np
 
 from model.config_json import ConfigFormatError, config_from_dict
-from model.geometry.errors import GeometryError, TooLittleGeometryError
-from model.geometry.frame import RGBDFrame
+from model.geometry.errors import GeometryError
 from model.geometry.network_feed import collate_arrays
-from model.geometry.preprocess import NetworkInput, PreprocessConfig, preprocess_frame
+from model.geometry.preprocess import NetworkInput, PreprocessConfig
 from model.geometry.pyramid import Pyramid, TableWidths
 from model.localization import LocalizationConfig, LocalizationFormatError, read_localization
 from model.ranking import RankingConfig
@@ -24,9 +23,7 @@ from service.runtime.errors import (
     InferenceError,
     InputShapeError,
     InputTypeError,
-    InvalidFrameError,
     ModelFormatError,
-    TooLittleGeometryInputError,
 )
 from service.runtime.input_checks import as_centres, check_feed
 from service.runtime.model_files import ModelFiles, read_model_files
@@ -35,8 +32,6 @@ from service.runtime.sessions import TensorSpec, open_session
 DEFAULT_CONFIG = RuntimeConfig()
 ENCODER_OUTPUTS = ("descriptor", "centres", "centre_xyz")
 RERANKER_INPUTS = ("query_centres", "candidate_centres")
-
-Frame = RGBDFrame | NetworkInput
 
 
 def _spec(specs: Sequence[TensorSpec], name: str, graph: Path) -> TensorSpec:
@@ -194,18 +189,6 @@ class ModelRuntime:
         """Width C of a centre feature (heads * head_dim of the reranker)."""
         return self._centre_dim
 
-    def network_input(self, frame: RGBDFrame) -> NetworkInput:
-        """Preprocess an RGB-D frame with this model's config; typed errors for frames it rejects."""
-        try:
-            return preprocess_frame(frame, self._preprocess, widths=self._widths)
-        except TooLittleGeometryError as err:
-            message = str(err)
-            if "too little geometry" not in message:
-                message = f"too little geometry: {message}"
-            raise TooLittleGeometryInputError(message) from err
-        except GeometryError as err:
-            raise InvalidFrameError(f"frame {frame.frame_id!r} rejected: {err}") from err
-
     def _as_network_input(self, frame: object, position: int) -> NetworkInput:
         if isinstance(frame, NetworkInput):
             # A frame preprocessed with full tables (training code, another model's widths) is fed the
@@ -214,21 +197,23 @@ class ModelRuntime:
             if narrowed is None or narrowed is frame.pyramid:
                 return frame
             return dataclasses.replace(frame, pyramid=narrowed)
-        if isinstance(frame, RGBDFrame):
-            return self.network_input(frame)
         where = "" if position < 0 else f" (item {position})"
-        raise InputTypeError(f"expected an RGBDFrame or a NetworkInput{where}, got {type(frame).__name__}")
+        raise InputTypeError(
+            f"expected a NetworkInput (model.geometry.preprocess with this model's preprocess_config and "
+            f"table_widths){where}, got {type(frame).__name__}"
+        )
 
-    def embed(self, frame: Frame) -> Embedding:
+    def embed(self, frame: NetworkInput) -> Embedding:
         """One frame -> Embedding(descriptor [D], centres [M x C], centre_xyz [M x 3]), float32.
 
-        frame: an RGBDFrame (preprocessed with preprocess_config and table_widths) or a NetworkInput made
-            with that config (its kNN tables as wide as table_widths or wider).
+        frame: a NetworkInput made with preprocess_config, its kNN tables as wide as table_widths (what
+            the recognizer builds: ``preprocess_frame(frame, preprocess_config, widths=table_widths)``)
+            or wider (training code's full tables: the graph is fed their prefixes).
         Raises RuntimeInputError subclasses for input the model cannot take.
         """
         return self._run_encoder([self._as_network_input(frame, -1)])[0]
 
-    def embed_batch(self, frames: Sequence[Frame]) -> list[Embedding]:
+    def embed_batch(self, frames: Sequence[NetworkInput]) -> list[Embedding]:
         """embed() of each frame, in order, running the encoder on up to cfg.max_batch frames at a time."""
         inputs = [self._as_network_input(f, i) for i, f in enumerate(frames)]
         out: list[Embedding] = []

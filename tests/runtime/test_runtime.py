@@ -10,7 +10,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from model.geometry.errors import TooLittleGeometryError
 from model.geometry.preprocess import preprocess_frame
 from model.variants import get_variant
 from service.runtime import Embedding, ModelRuntime, RuntimeConfig
@@ -22,6 +21,11 @@ ROOT = Path(__file__).resolve().parents[2]
 @pytest.fixture(scope="module")
 def runtime(model_dir: Path) -> ModelRuntime:
     return ModelRuntime.from_dir(model_dir)
+
+
+def served(runtime: ModelRuntime, frame):
+    """`frame` preprocessed as the recognizer serves it: the runtime's config, its narrow tables."""
+    return preprocess_frame(frame, runtime.preprocess_config, widths=runtime.table_widths)
 
 
 def test_properties_come_from_the_sidecar(runtime: ModelRuntime) -> None:
@@ -45,7 +49,7 @@ def test_properties_come_from_the_sidecar(runtime: ModelRuntime) -> None:
 
 
 def test_embed_a_frame_its_network_input_and_a_batch_alike(runtime: ModelRuntime, frames) -> None:
-    emb = runtime.embed(frames[0])
+    emb = runtime.embed(served(runtime, frames[0]))
     assert isinstance(emb, Embedding)
     assert emb.descriptor.shape == (256,) and emb.centres.shape == (100, runtime.centre_dim)
     assert emb.centre_xyz.shape == (100, 3)
@@ -59,7 +63,7 @@ def test_embed_a_frame_its_network_input_and_a_batch_alike(runtime: ModelRuntime
     # centre_xyz are points of the frame's own input cloud.
     xyz = net_input.points[:, :3]
     assert np.isin(emb.centre_xyz.view("V12"), xyz.view("V12")).all()
-    batch = runtime.embed_batch([frames[0], net_input, frames[1]])
+    batch = runtime.embed_batch([served(runtime, frames[0]), net_input, served(runtime, frames[1])])
     assert len(batch) == 3 and runtime.embed_batch([]) == []
     for a, b in zip(batch[0], emb, strict=True):
         np.testing.assert_allclose(a, b, atol=1e-5)
@@ -68,14 +72,15 @@ def test_embed_a_frame_its_network_input_and_a_batch_alike(runtime: ModelRuntime
 
 def test_embed_batch_chunks_by_max_batch(model_dir: Path, runtime: ModelRuntime, frames) -> None:
     small = ModelRuntime.from_dir(model_dir, RuntimeConfig(max_batch=1))
-    got = small.embed_batch(frames)
-    want = runtime.embed_batch(frames)
+    inputs = [served(runtime, f) for f in frames]
+    got = small.embed_batch(inputs)
+    want = runtime.embed_batch(inputs)
     for g, w in zip(got, want, strict=True):
         np.testing.assert_allclose(g.descriptor, w.descriptor, atol=1e-5)
 
 
 def test_rerank(runtime: ModelRuntime, frames) -> None:
-    a, b = (e.centres for e in runtime.embed_batch(frames))
+    a, b = (e.centres for e in runtime.embed_batch([served(runtime, f) for f in frames]))
     rng = np.random.default_rng(0)
     candidates = np.stack([b, a + rng.normal(0, 0.3, a.shape).astype(np.float32), b[::-1].copy()])
     scores = runtime.rerank(a, candidates)
@@ -110,7 +115,8 @@ def test_session_options_follow_the_config() -> None:
 
 def test_results_do_not_depend_on_threads(model_dir: Path, runtime: ModelRuntime, frames) -> None:
     two = ModelRuntime.from_dir(model_dir, RuntimeConfig(intra_op_threads=2))
-    np.testing.assert_allclose(two.embed(frames[0]).centres, runtime.embed(frames[0]).centres, atol=1e-5)
+    net = served(runtime, frames[0])
+    np.testing.assert_allclose(two.embed(net).centres, runtime.embed(net).centres, atol=1e-5)
 
 
 def test_serving_never_imports_torch(model_dir: Path) -> None:
@@ -119,8 +125,9 @@ def test_serving_never_imports_torch(model_dir: Path) -> None:
         "from pathlib import Path\n"
         "from service.runtime import ModelRuntime\n"
         "from service.cli.demo_frame import demo_frame\n"
+        "from model.geometry.preprocess import preprocess_frame\n"
         f"rt = ModelRuntime.from_dir(Path({str(model_dir)!r}))\n"
-        "e = rt.embed(demo_frame(320, 240))\n"
+        "e = rt.embed(preprocess_frame(demo_frame(320, 240), rt.preprocess_config, widths=rt.table_widths))\n"
         "s = rt.rerank(e.centres, e.centres[None])\n"
         "print(s.shape, 'torch' in sys.modules)\n"
     )
@@ -151,7 +158,7 @@ def test_real_frame(runtime: ModelRuntime, shared_data: Path) -> None:
     if not path.is_dir():
         pytest.skip(f"{path} not found")
     source = open_source("tum", path)
-    a, b = runtime.embed_batch([source[0], source[9]])
+    a, b = runtime.embed_batch([served(runtime, source[0]), served(runtime, source[9])])
     assert np.isfinite(a.centres).all() and float(a.descriptor @ b.descriptor) > 0.5
     assert np.isfinite(runtime.rerank(a.centres, b.centres[None])).all()
 
@@ -159,23 +166,13 @@ def test_real_frame(runtime: ModelRuntime, shared_data: Path) -> None:
 def test_frame_types_are_checked(runtime: ModelRuntime, frames) -> None:
     from service.runtime import InputTypeError
 
-    with pytest.raises(InputTypeError, match="RGBDFrame or a NetworkInput"):
+    with pytest.raises(InputTypeError, match="expected a NetworkInput"):
         runtime.embed("frame.png")  # type: ignore[arg-type]
+    # A raw frame is preprocessed by the caller (one preprocessing path: the recognizer's).
+    with pytest.raises(InputTypeError, match="got RGBDFrame"):
+        runtime.embed(frames[0])  # type: ignore[arg-type]
     with pytest.raises(InputTypeError, match="item 1"):
-        runtime.embed_batch([frames[0], np.zeros((480, 640))])  # type: ignore[list-item]
-
-
-def test_too_little_geometry(runtime: ModelRuntime, frames) -> None:
-    from service.runtime import RuntimeInputError, TooLittleGeometryInputError
-
-    frame = frames[1]
-    depth = np.zeros_like(frame.depth)
-    depth[:5, :5] = frame.depth[:5, :5]  # 25 valid pixels
-    sparse = replace(frame, depth=depth)
-    with pytest.raises(TooLittleGeometryInputError, match="too little geometry") as info:
-        runtime.embed(sparse)
-    assert isinstance(info.value, TooLittleGeometryError) and isinstance(info.value, RuntimeInputError)
-    assert isinstance(info.value, ValueError)
+        runtime.embed_batch([served(runtime, frames[0]), np.zeros((480, 640))])  # type: ignore[list-item]
 
 
 def test_bad_network_inputs(runtime: ModelRuntime, frames) -> None:
@@ -253,7 +250,7 @@ def test_the_shipped_model_reads_narrow_tables_and_embeds_as_with_full_ones(fram
     assert shipped.table_widths == cfg.encoder.table_widths(cfg.preprocess.pyramid)
     assert shipped.table_widths.edges[0] == 16 and shipped.table_widths.self_edges[1] == 16
     full = preprocess_frame(frames[0], shipped.preprocess_config)
-    narrow = shipped.network_input(frames[0])
+    narrow = served(shipped, frames[0])
     assert narrow.edges[0].shape == (800, 16) and full.edges[0].shape == (800, 98)
     a, b = shipped.embed(narrow), shipped.embed(full)
     for x, y in zip(a, b, strict=True):
