@@ -17,7 +17,8 @@ recording and a 320 x 240 rendering are compared at the same angular resolution:
   edge when the valid depths around it jump by more than ``edge_jump`` relative; its incidence and its
   range are those of the nearest measured window / pixel, so holes get them too.
 * **normals**: world-frame normals of the plane windows against the up axis (horizontal surfaces,
-  walls, other) and the incidence angle histogram.
+  walls, other; the histogram of their elevation, whose sharpness shows how much small planes tilt)
+  and the incidence angle histogram.
 * **colour**: per-channel mean and std, HSV saturation, mean Sobel gradient magnitude, dark and
   saturated shares.
 * **clutter**: depth-edge density (neighbour pairs with a relative jump) and the planar share (large
@@ -44,6 +45,8 @@ from scipy.ndimage import distance_transform_edt, maximum_filter, minimum_filter
 from model.data.sources.source import FrameSource
 from model.geometry.frame import Intrinsics, RGBDFrame
 
+# Elevation of plane normals above the horizontal (0: walls, 90: floors), degrees.
+ELEVATION_BINS = (0.0, 5.0, 11.5, 20.0, 30.0, 45.0, 64.0, 75.0, 85.0, 90.0)
 # Causes of missing depth, in the order a missing pixel is attributed to them.
 CAUSES = ("border", "edge", "grazing", "far", "dark", "saturated", "interior")
 
@@ -415,6 +418,7 @@ def _room_and_camera(sample: SequenceSample) -> dict[str, object]:
     pitch = np.degrees(np.arcsin(np.clip(poses[:, :3, 2] @ up, -1.0, 1.0)))
     wn = normals / np.linalg.norm(normals, axis=1, keepdims=True)
     c = np.abs(wn @ up)
+    elevation, _ = np.histogram(np.degrees(np.arcsin(np.clip(c, 0.0, 1.0))), bins=ELEVATION_BINS)
     return {
         "extent_m": {
             "vertical": float(np.percentile(heights, 98) - floor),
@@ -425,6 +429,7 @@ def _room_and_camera(sample: SequenceSample) -> dict[str, object]:
         "pitch_deg": pitch,
         "horizontal_share": float((c > 0.9).mean()) if len(c) else float("nan"),
         "vertical_share": float((c < 0.2).mean()) if len(c) else float("nan"),
+        "elevation_hist": elevation / max(elevation.sum(), 1),
     }
 
 
@@ -490,6 +495,10 @@ def summarise(samples: Sequence[SequenceSample], cfg: RealismConfig | None = Non
             "vertical_share": float(np.nanmean([r["vertical_share"] for r in rooms])) if rooms else None,
             "incidence_deg": _quantiles(incidence, (10, 50, 90)),
             "incidence_hist": (hist / max(hist.sum(), 1)).tolist(),
+            "elevation_bins_deg": list(ELEVATION_BINS),
+            "elevation_hist": np.mean([r["elevation_hist"] for r in rooms], axis=0).tolist()
+            if rooms
+            else None,
         },
         "colour": colour,
         "clutter": {
@@ -535,6 +544,8 @@ SCALARS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("noise at 3.0-4.0 m (mm)", ("depth", "noise_mm_by_range", "median", 5)),
     ("horizontal-surface share", ("normals", "horizontal_share")),
     ("vertical-surface share", ("normals", "vertical_share")),
+    ("normals within 5 deg of horizontal", ("normals", "elevation_hist", 0)),
+    ("normals within 5 deg of up", ("normals", "elevation_hist", -1)),
     ("median incidence (deg)", ("normals", "incidence_deg", "p50")),
     ("luminance mean", ("colour", "luminance_mean")),
     ("luminance std", ("colour", "luminance_std")),

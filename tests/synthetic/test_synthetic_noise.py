@@ -51,7 +51,9 @@ def test_noise_grows_with_depth_like_a_kinect(synth: SimpleNamespace) -> None:
         measured.append(error.std())
         # sigma(z) = 1.2 mm + 1.9 mm (z - 0.4)^2 plus the disparity step z^2 / 348 (uniform: step / sqrt 12)
         step = distance**2 / (CLEAN.focal_baseline * CLEAN.disparity_steps)
-        expected = math.hypot(float(CLEAN.sigma(np.float64(distance))), step / math.sqrt(12))
+        # Per-pixel and smooth parts add up: sigma(z) sqrt(iid^2 + correlated^2).
+        scale = math.hypot(CLEAN.iid_noise, CLEAN.correlated_noise)
+        expected = math.hypot(scale * float(CLEAN.sigma(np.float64(distance))), step / math.sqrt(12))
         assert 0.6 * expected < error.std() < 1.6 * expected, (distance, error.std(), expected)
     assert all(a < b for a, b in zip(measured, measured[1:], strict=False))
 
@@ -160,3 +162,20 @@ def test_dark_surfaces_lose_more_depth(synth: SimpleNamespace) -> None:
     half = depth.shape[1] // 2
     assert 0.25 < (depth[:, :half] == 0).mean() < 0.75
     assert (depth[:, half:] == 0).mean() < 0.01
+
+
+def test_correlated_noise_tilts_small_planes_like_real_depth(synth: SimpleNamespace) -> None:
+    # The same total noise, all per-pixel or mostly smooth: the smooth part tilts 8-pixel windows.
+    from model.data.realism import plane_windows
+    from model.data.synthetic.raycast import kinect_intrinsics
+
+    result = _wall_view(synth, 2.5)
+    spread = []
+    for iid, corr in ((math.hypot(0.85, 1.6), 0.0), (0.85, 1.6)):
+        cfg = DepthNoiseConfig(**{**NO_HOLES, "iid_noise": iid, "correlated_noise": corr})
+        depth = _noisy(result, 11, cfg).astype(np.float32) / 1000.0
+        win = plane_windows(depth, kinect_intrinsics(synth.width, synth.height), 8, 40, 0.1)
+        # The wall faces the camera: its true normal is the optical axis.
+        tilt = np.degrees(np.arccos(np.clip(np.abs(win["normal"][win["ok"]][:, 2]), 0.0, 1.0)))
+        spread.append(float(np.median(tilt)))
+    assert spread[1] > 1.5 * spread[0], spread

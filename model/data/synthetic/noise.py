@@ -5,9 +5,13 @@ experiments/data_realism/ has the before/after figures): TUM fr1/fr3 and the 3DM
 
 Depth, in this order:
 
-1. axial noise, Gaussian with sigma(z) = a + b (z - 0.4)^2 metres, the form of Nguyen, Izadi & Lovell
+1. axial noise sigma(z) (iid_noise x a per-pixel normal + correlated_noise x a smooth normal field of
+   ~8 px correlation) with sigma(z) = a + b (z - 0.4)^2 metres, the form of Nguyen, Izadi & Lovell
    (3DIMPVT 2012); a = 0.9 mm, b = 1.25 mm/m^2 make the measured plane-fit noise match TUM's (their
-   1.2 / 1.9 mm gave 20-60 % more than the real sequences at every range);
+   1.2 / 1.9 mm, all per-pixel, gave 20-60 % more than the real sequences at every range). The smooth
+   part stands for block matching, which correlates a structured-light sensor's errors over its
+   matching window: it tilts small planes as real depth does (per-pixel noise alone left 2-3 times
+   more wall normals within 5 degrees of horizontal than TUM shows);
 2. disparity quantisation: a structured-light sensor measures disparity d = f b / z in 1/8 pixel steps,
    so the depth step grows as z^2 / (8 f b) (3 mm at 1 m, 46 mm at 4 m with f b = 580 px x 7.5 cm);
 3. millimetre integers (uint16, depth_scale 1000), with 0 meaning "no measurement" for:
@@ -53,6 +57,11 @@ class DepthNoiseConfig:
     max_range: float = 7.0
     sigma_base: float = 0.0009
     sigma_quadratic: float = 0.00125
+    # The axial noise is iid_noise x a per-pixel normal + correlated_noise x a smooth normal field
+    # (correlation correlated_scale pixels at 320 wide), both times sigma(z).
+    iid_noise: float = 0.85
+    correlated_noise: float = 1.6
+    correlated_scale: float = 8.0
     focal_baseline: float = 580.0 * 0.075  # at 640 pixels wide
     disparity_steps: float = 8.0
     grazing_start: float = 70.0
@@ -123,7 +132,13 @@ def noisy_depth_mm(
     h, w = depth.shape
     n = h * w
     z = depth.reshape(-1)
-    noisy = z + cfg.sigma(z) * _window(pool.normal, n, rng)
+    noise = _window(pool.normal, n, rng)
+    if cfg.correlated_noise > 0:
+        # Block matching correlates a structured-light sensor's errors over its matching window: part
+        # of the noise is a smooth field, which tilts small planes as real depth does.
+        smooth = _smooth_normal(h, w, rng, pool, cfg.correlated_scale).reshape(-1)
+        noise = noise * np.float32(cfg.iid_noise) + smooth * np.float32(cfg.correlated_noise)
+    noisy = z + cfg.sigma(z) * noise
     # Quantise in disparity, the quantity the sensor measures.
     with np.errstate(divide="ignore"):
         disparity = np.rint(
@@ -200,14 +215,18 @@ def _smooth_uniform(
     h: int, w: int, rng: np.random.Generator, pool: NoisePool, cfg: DepthNoiseConfig
 ) -> np.ndarray:
     """[H x W] float32 values uniform on [0, 1] that vary smoothly over ~blob_scale pixels (at 320 wide)."""
-    cell = max(cfg.blob_scale * w / 320.0, 1.0)
+    return ndtr(_smooth_normal(h, w, rng, pool, cfg.blob_scale)).astype(np.float32)
+
+
+def _smooth_normal(h: int, w: int, rng: np.random.Generator, pool: NoisePool, scale: float) -> np.ndarray:
+    """[H x W] float32 zero-mean, unit-std values that vary smoothly over ~scale pixels (at 320 wide)."""
+    cell = max(scale * w / 320.0, 1.0)
     gh, gw = int(math.ceil(h / cell)) + 2, int(math.ceil(w / cell)) + 2
     coarse = _window(pool.normal, gh * gw, rng).reshape(gh, gw)
     field = cv2.resize(coarse, (int(gw * cell), int(gh * cell)), interpolation=cv2.INTER_CUBIC)
     oy, ox = int(rng.integers(0, max(1, int(cell)))), int(rng.integers(0, max(1, int(cell))))
     field = field[oy : oy + h, ox : ox + w]
-    field = (field - field.mean()) / max(float(field.std()), 1e-6)
-    return ndtr(field).astype(np.float32)
+    return ((field - field.mean()) / max(float(field.std()), 1e-6)).astype(np.float32)
 
 
 def _punch_holes(invalid: np.ndarray, rng: np.random.Generator, cfg: DepthNoiseConfig) -> None:
