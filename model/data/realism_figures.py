@@ -5,8 +5,8 @@
 
 Writes ``realism.json`` (per-source figures, the comparison rows of model.data.realism.compare, and
 the 'before' synthetic figures when a previous report is given) and four PNGs: noise vs range,
-missing depth by cause, colour and geometry, camera. Sources flagged ``photoreal`` (ICL-NUIM is
-rendered) are drawn and reported but kept out of the real range.
+missing depth by cause, colour and geometry, camera. ``photoreal`` sources (rendered data in a
+recording's layout, as ICL-NUIM in Redwood's) are drawn and reported but kept out of the real range.
 """
 
 from __future__ import annotations
@@ -21,18 +21,18 @@ import numpy as np
 from model.data.realism import CAUSES, RealismConfig, compare, measure_sequence, summarise
 
 REPORT_FILE = "realism.json"
-# Readers whose data are rendered, not recorded: reported apart from the real range.
-PHOTOREAL_SOURCES = ("redwood",)
 
 
 @dataclass(frozen=True)
 class RealismRun:
-    """real: (reader name, folder) pairs; synthetic_scenes / synthetic_frames: scenes of seed ``seed``
-    and frames measured per scene; frames: frames measured per real sequence; before: a previous
-    realism.json whose synthetic figures are drawn as 'before'."""
+    """real: (reader name, folder) pairs; photoreal: the same for rendered sequences (reported apart);
+    synthetic_scenes / synthetic_frames: scenes of seed ``seed`` and frames measured per scene; frames:
+    frames measured per real sequence; before: a previous realism.json whose synthetic figures are
+    drawn as 'before'."""
 
     real: tuple[tuple[str, Path], ...]
     out: Path
+    photoreal: tuple[tuple[str, Path], ...] = ()
     synthetic_scenes: int = 6
     synthetic_frames: int = 15
     frames: int = 30
@@ -53,10 +53,10 @@ def run_realism(run: RealismRun) -> dict[str, object]:
     started = time.perf_counter()
     real: dict[str, dict] = {}
     photoreal: dict[str, dict] = {}
-    for kind, path in run.real:
-        source = open_source(kind, path)
-        figures = summarise([measure_sequence(source, run.frames, run.cfg)], run.cfg)
-        (photoreal if kind in PHOTOREAL_SOURCES else real)[_label(kind, path)] = figures
+    for group, pairs in ((real, run.real), (photoreal, run.photoreal)):
+        for kind, path in pairs:
+            source = open_source(kind, path)
+            group[_label(kind, path)] = summarise([measure_sequence(source, run.frames, run.cfg)], run.cfg)
     samples = []
     for source in synthetic_scenes(run.synthetic_scenes, run.seed, SyntheticConfig()):
         # Motion in walk time (the trajectory's clock): the frames' timestamps i / fps are a playback

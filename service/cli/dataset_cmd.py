@@ -82,7 +82,9 @@ def build(
     ] = None,
     variant: Annotated[
         str | None,
-        typer.Option(help="Preprocess the frames as this model variant does (model.variants; default: 3000 points)."),
+        typer.Option(
+            help="Preprocess the frames as this model variant does (model.variants; default: 3000 points)."
+        ),
     ] = None,
     keyframe_threshold: Annotated[float, typer.Option(help="T_c: keep a frame below this overlap.")] = 0.5,
     keyframe_metric: Annotated[
@@ -240,7 +242,9 @@ def _parse_real(values: list[str]) -> tuple[tuple[str, Path], ...]:
     for value in values:
         kind, sep, path = value.partition(":")
         if not sep or not kind or not path:
-            raise typer.BadParameter(f"--real takes SOURCE:PATH (e.g. tum:/data/fr1_rpy), got {value!r}")
+            raise typer.BadParameter(
+                f"--real / --photoreal take SOURCE:PATH (e.g. tum:/data/fr1_rpy), got {value!r}"
+            )
         pairs.append((kind.strip(), Path(path)))
     return tuple(pairs)
 
@@ -250,6 +254,10 @@ def realism(
     real: Annotated[
         list[str] | None,
         typer.Option(help="A real sequence as SOURCE:PATH (tum, 7scenes, redwood, ...); repeatable."),
+    ] = None,
+    photoreal: Annotated[
+        list[str] | None,
+        typer.Option(help="A rendered sequence (e.g. ICL-NUIM) as SOURCE:PATH, reported apart; repeatable."),
     ] = None,
     synthetic_scenes: Annotated[int, typer.Option(min=0, help="Procedural scenes to measure.")] = 6,
     synthetic_frames: Annotated[int, typer.Option(min=1, help="Frames measured per synthetic scene.")] = 15,
@@ -271,6 +279,7 @@ def realism(
         report = run_realism(
             RealismRun(
                 real=_parse_real(real or []),
+                photoreal=_parse_real(photoreal or []),
                 out=out,
                 synthetic_scenes=synthetic_scenes,
                 synthetic_frames=synthetic_frames,

@@ -130,7 +130,9 @@ def test_cli_writes_the_report_and_small_pngs(tmp_path: Path) -> None:
 
     real = _write_sevenscenes(tmp_path / "corner")
     out = tmp_path / "out"
-    args = ["dataset", "realism", "--real", f"7scenes:{real}", "--synthetic-scenes", "1"]
+    rendered = _write_sevenscenes(tmp_path / "rendered", frames=2)
+    args = ["dataset", "realism", "--real", f"7scenes:{real}", "--photoreal", f"7scenes:{rendered}"]
+    args += ["--synthetic-scenes", "1"]
     args += ["--synthetic-frames", "2", "--frames", "3", "--seed", "1", "--out", str(out)]
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
@@ -141,6 +143,8 @@ def test_cli_writes_the_report_and_small_pngs(tmp_path: Path) -> None:
     assert corner["depth"]["missing_by_cause"]["border"] == 1.0
     assert corner["camera"]["speed_m_s"]["p50"] != corner["camera"]["speed_m_s"]["p50"]  # NaN: no timestamps
     assert report["synthetic"]["frames"] == 2
+    assert list(report["photoreal"]) == ["7scenes:rendered"]  # measured, but not in the real range
+    assert list(report["comparison"][0]["real"]) == [f"7scenes:{real.name}"]
     labels = {row["figure"] for row in report["comparison"]}
     assert "missing fraction" in labels and "noise at 2.0-2.5 m (mm)" in labels
     pngs = sorted(p.name for p in out.glob("*.png"))
