@@ -28,7 +28,7 @@ Two kinds, by what they do to the cached FPS pyramid (model/training/pyramid_cac
   Whenever the point set changes, the network input is re-derived with the serving code,
   ``model.geometry.preprocess.preprocess_points``: voxel size, normals, exactly N points, FPS pyramid and
   kNN tables. The stored points are already voxel means of N points, so a crop is re-derived from fewer
-  distinct points (with repeats) than a real frame of that view would give; ~40-90 ms per frame
+  distinct points (with repeats) than a real frame of that view would give; 35-60 ms of CPU per frame
   (experiments/data_realism/README.md has the measured cost).
 
 The trainer calls ``augment_frame`` per frame and ``collate_augmented`` for the batch (see their docstrings).
