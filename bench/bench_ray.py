@@ -170,7 +170,8 @@ def run_batch(cmd: list[str]) -> dict:
         raise RuntimeError(done.stderr[-3000:])
     summary = json.loads(done.stdout.strip().splitlines()[-1])
     return {"queries": summary["queries"], "queries_per_s": summary["queries_per_s"],
-            "pipeline_s": summary["seconds"], "command_wall_s": round(wall, 1), "errors": summary["errors"]}
+            "pipeline_s": summary["seconds"], "command_wall_s": round(wall, 1), "errors": summary["errors"],
+            "localize_ms_p50": summary["server_ms_p50"]}
 
 
 def main() -> None:

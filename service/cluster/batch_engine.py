@@ -18,6 +18,7 @@ and queries only the rest, so a killed run resumes without duplicating rows. Ano
 
 from __future__ import annotations
 
+import functools
 import json
 import pickle
 from collections.abc import Callable, Iterator
@@ -116,13 +117,41 @@ def query_refs(job: BatchJob) -> list[dict[str, Any]]:
     return rows
 
 
+@functools.lru_cache(maxsize=4)
+def _dataset(name: str, path: str):  # -> model.data.sources reader
+    """A dataset reader, opened once per worker process (opening one parses its index files: seconds)."""
+    from model.data.sources import open_source
+
+    return open_source(name, Path(path))
+
+
+def _dataset_query(source, index: int):  # -> QueryFrame
+    """Frame `index` of an open reader, encoded as `batch_inputs.from_source` encodes it for the wire."""
+    from service.cli.batch_inputs import QueryFrame, encode_color_jpeg, encode_depth_png
+    from service.frames import FrameInput
+
+    rgbd = source[index]
+    k = rgbd.intrinsics
+    frame = FrameInput(
+        frame_id=rgbd.frame_id,
+        color=None if rgbd.color is None else encode_color_jpeg(rgbd.color),
+        depth=encode_depth_png(rgbd.depth),
+        depth_scale=float(rgbd.depth_scale),
+        intrinsics=(k.fx, k.fy, k.cx, k.cy),
+        timestamp=rgbd.timestamp,
+    )
+    pose = None if rgbd.pose is None else tuple(float(v) for v in np.asarray(rgbd.pose).reshape(16))
+    return QueryFrame(frame, pose)
+
+
 def read_queries(batch: dict[str, np.ndarray], job: BatchJob) -> dict[str, list]:
     """Ray Data task: rows {index, file, at} -> {index, frame_id, known_pose (JSON), frame (pickled)}."""
-    from service.cli.batch_inputs import _json_frames, frame_from_json, from_source
+    from service.cli.batch_inputs import _json_frames, frame_from_json
 
     refs = list(zip(batch["index"].tolist(), batch["file"].tolist(), batch["at"].tolist(), strict=True))
     if job.source:
-        queries = list(from_source(job.source, Path(job.path), indices=[at for _, _, at in refs]).frames)
+        source = _dataset(job.source, job.path)
+        queries = [_dataset_query(source, at) for _, _, at in refs]
     else:
         queries = []
         for _, file, at in refs:
