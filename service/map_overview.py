@@ -91,18 +91,20 @@ def _objects(items: list) -> np.ndarray:
 
 
 class _MapFrames:
-    """One map's frames of the last version read, sorted by key, with their pose, timestamp and JSON;
-    and the cloud samples of the frames last sampled, per share of the budget."""
+    """One map's frames of the last version read, sorted by key: id, pose, timestamp (as float with a
+    "missing" flag, and as the stored value) and their JSON; and the cloud samples of the frames last
+    sampled, per share of the budget."""
+
+    _ROWS = ("keys", "ids", "poses", "times", "missing", "stamps", "id_json", "pose_json", "stamp_json")
 
     def __init__(self) -> None:
         self.lock = threading.Lock()
         self.keys = np.zeros(0, dtype=np.int64)
         self.ids = np.zeros(0, dtype=str)
         self.poses = np.zeros((0, 16))
-        self.stamps = _objects([])
-        self.id_json = _objects([])
-        self.pose_json = _objects([])
-        self.stamp_json = _objects([])
+        self.times = np.zeros(0)
+        self.missing = np.zeros(0, dtype=bool)
+        self.stamps = self.id_json = self.pose_json = self.stamp_json = _objects([])
         self.samples: OrderedDict[int, dict[int, tuple[np.ndarray, np.ndarray]]] = OrderedDict()
 
     def trajectory(self, view: MapView) -> Trajectory:
@@ -110,51 +112,46 @@ class _MapFrames:
         keys = view.rows.keys  # storage order
         at = np.minimum(np.searchsorted(self.keys, keys), max(len(self.keys) - 1, 0))
         held = self.keys[at] == keys if len(self.keys) else np.zeros(len(keys), dtype=bool)
+        parts = [{name: getattr(self, name)[at[held]] for name in self._ROWS}]
         new = np.flatnonzero(~held)
-        old = at[held]
-        ids = np.empty(len(keys), dtype=object)
-        poses = np.empty((len(keys), 16))
-        stamps = np.empty(len(keys), dtype=object)
-        id_json, pose_json, stamp_json = (np.empty(len(keys), dtype=object) for _ in range(3))
-        if len(old):
-            ids[held] = self.ids[old]
-            poses[held] = self.poses[old]
-            stamps[held] = self.stamps[old]
-            id_json[held] = self.id_json[old]
-            pose_json[held] = self.pose_json[old]
-            stamp_json[held] = self.stamp_json[old]
         if len(new):
             read_poses, read_stamps = poses_at(view, new)
             flat = read_poses.reshape(-1, 16)
             new_ids = [view.rows.frame_ids[i] for i in new.tolist()]
-            ids[new] = new_ids
-            poses[new] = flat
-            stamps[new] = read_stamps
-            id_json[new] = [_json(f) for f in new_ids]
-            # A list of lists of numbers: its rows split at "],[" (no number contains a bracket or comma).
-            pose_json[new] = [b"[" + row + b"]" for row in _json(flat.tolist())[2:-2].split(b"],[")]
-            stamp_json[new] = _json(list(read_stamps))[1:-1].split(b",")
-        id_array = ids.astype(str) if len(keys) else np.zeros(0, dtype=str)
-        missing = np.fromiter((t is None for t in stamps), dtype=bool, count=len(keys))
-        times = np.fromiter((t or 0.0 for t in stamps), dtype=np.float64, count=len(keys))
-        by_key = np.argsort(keys, kind="stable")
-        self.keys = keys[by_key]
-        self.ids = id_array[by_key]
-        self.poses = poses[by_key]
-        self.stamps = stamps[by_key]
-        self.id_json, self.pose_json, self.stamp_json = (a[by_key] for a in (id_json, pose_json, stamp_json))
-        order = np.lexsort((id_array, times, missing))
-        ordered = np.ascontiguousarray(poses[order])
-        ordered.setflags(write=False)
+            parts.append(
+                {
+                    "keys": keys[new],
+                    "ids": np.asarray(new_ids, dtype=str),
+                    "poses": flat,
+                    "times": np.array([t or 0.0 for t in read_stamps], dtype=np.float64),
+                    "missing": np.array([t is None for t in read_stamps], dtype=bool),
+                    "stamps": _objects(list(read_stamps)),
+                    "id_json": _objects([_json(f) for f in new_ids]),
+                    # A list of lists of numbers splits into its rows at "],[" (no number holds a
+                    # bracket or a comma), and a list of numbers and nulls at ",".
+                    "pose_json": _objects(
+                        [b"[" + row + b"]" for row in _json(flat.tolist())[2:-2].split(b"],[")]
+                    ),
+                    "stamp_json": _objects(_json(list(read_stamps))[1:-1].split(b",")),
+                }
+            )
+        rows = {name: np.concatenate([p[name] for p in parts]) for name in self._ROWS}
+        by_key = np.argsort(rows["keys"])
+        for name in self._ROWS:
+            setattr(self, name, rows[name][by_key])
+        # Ids are unique, so the order does not depend on the rows' order here.
+        order = np.lexsort((rows["ids"], rows["times"], rows["missing"]))
+        poses = np.ascontiguousarray(rows["poses"][order])
+        poses.setflags(write=False)
         return Trajectory(
             version=view.version,
-            frame_ids=tuple(id_array[order].tolist()),
-            poses=ordered,
-            timestamps=tuple(stamps[order].tolist()),
-            keys=keys[order],
-            id_json=id_json[order],
-            pose_json=pose_json[order],
-            stamp_json=stamp_json[order],
+            frame_ids=tuple(rows["ids"][order].tolist()),
+            poses=poses,
+            timestamps=tuple(rows["stamps"][order].tolist()),
+            keys=rows["keys"][order],
+            id_json=rows["id_json"][order],
+            pose_json=rows["pose_json"][order],
+            stamp_json=rows["stamp_json"][order],
         )
 
     def samples_of(
