@@ -5,7 +5,7 @@
                     keeping 64 pairs (measured figures at CPU_ENCODER).
     cpu_fast        the cpu networks on a smaller input (1500 points, pyramid levels 1-2 of 400 / 200 points,
                     8 reducer neighbours): the candidate within encoder + SCC <= 20 ms on one core (issue 15;
-                    figures at CPU_FAST_PREPROCESS). The cpu checkpoint's weights load into it unchanged.
+                    figures above CPU_FAST_ENCODER). The cpu checkpoint's weights load into it unchanged.
     test            tiny, for unit tests.
     attention, no_scc, no_correlation
                     the paper's Table II reranker ablations on the cpu encoder (so they train on CPU).
@@ -112,8 +112,22 @@ CPU_RERANKER = RerankerConfig(
     init_std=None,
 )
 
+# cpu_fast: the cpu networks (weights interchangeable) on a smaller input, for the issue-15 budget
+# (encoder + SCC <= 20 ms median on one core). The voxel target stays the cpu's, so normals come from the
+# same neighbourhoods and only fewer of the voxelised points are drawn. Measured on this 2-core host with
+# experiments/campaign/sweep_variants.py (random init, ONNX Runtime 1 intra-op thread, the first TUM fr1/xyz
+# frame, candidates interleaved; medians of rounds): the host was shared with 5 other engineers' jobs
+# (load average 8-15 on 2 CPUs), so wall clock there was 75-240 ms for anything and only this thread's CPU
+# time is comparable. cpu_fast / cpu thread CPU, two sweeps (load average before-after):
+#     encoder + SCC:  30.2 / 45.4 ms (load 12.4-11.2),  22.5 / 40.2 ms (14.9-15.4)     = 0.67, 0.56
+#     preprocessing (preprocess_frame, served widths, 1 thread): 21.0 / 27.2, 19.1 / 30.7 = 0.77, 0.62
+# Scaled to the cpu variant's quiet-host 34 ms (bench_encoder_onnx.py, load ~1) that is 19-23 ms: NOT shown
+# to fit with margin; rerun `python experiments/campaign/sweep_variants.py` on a quiet host before serving
+# it. Smaller still: 1200 points, levels 300 / 150, reducer neighbours (8, 8, 10, 5): 19.0 / 40.2 ms (0.47),
+# preprocessing 15.1 / 30.7 (one sweep, load 14.9-15.4); it has 1.5 level-2 points per reranker centre
+# (cpu_fast 2, cpu 3). MAC counts (model.networks.complexity, implemented): cpu 142 M, cpu_fast 92 M per frame; the
+# fixed levels 3-5 (reducers 2-3, stages 2-3: 60 M) are what is left.
 CPU_FAST_ENCODER = replace(CPU_ENCODER, reducer_neighbours=(8, 8, None, None))
-# FIGURES
 CPU_FAST_PREPROCESS = PreprocessConfig(
     num_points=1500,
     pyramid=PyramidConfig(sizes=(400, 200, 100, 40, 20), knn=(98, 50, 20, 10, 10)),

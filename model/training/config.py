@@ -54,6 +54,9 @@ class TrainConfig:
     val_every: epochs between validation recalls (0: only at the end of a stage).
     bn_batches: training-like batches whose BatchNorm statistics are averaged before validation, mining
     and the checkpoints meant for use (model.training.batch_norm).
+    patience: early stopping: a stage ends once this many validations in a row have not lifted its
+        validation metric by more than min_delta (0: never); the next stage then starts from the stage's
+        best checkpoint, and after the last stage the run is finished with best.pt kept beside last.pt.
     freeze_batchnorm: keep every BatchNorm layer in eval mode while training, so it is a fixed affine map
     (running statistics never updated; its scale and shift still learn). For short runs with small
     batches: batch statistics over 2 samples couple the frames of a batch, and an untrained encoder's
@@ -75,6 +78,8 @@ class TrainConfig:
     checkpoint_minutes: float = 5.0
     bn_batches: int = 12
     freeze_batchnorm: bool = False
+    patience: int = 0
+    min_delta: float = 0.0
     sampling: SamplingConfig = field(default_factory=SamplingConfig)
     mining: MiningConfig = field(default_factory=MiningConfig)
     loss: GlobalLossConfig = field(default_factory=GlobalLossConfig)
@@ -86,5 +91,7 @@ class TrainConfig:
             raise ValueError(f"recipe must be one of {RECIPES}, got {self.recipe!r}")
         if self.epochs < 0 or self.batch_size < 1:
             raise ValueError("epochs must be >= 0 and batch_size >= 1")
+        if self.patience < 0 or self.min_delta < 0:
+            raise ValueError("patience and min_delta must be >= 0")
         if self.max_minutes is not None and self.max_minutes <= 0:
             raise ValueError("max_minutes must be positive")

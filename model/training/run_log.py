@@ -60,3 +60,51 @@ def plot_curves(log: RunLog, out: Path) -> Path | None:
     fig.savefig(out, dpi=100)
     plt.close(fig)
     return out
+
+
+def plot_validation_curve(log: RunLog, out: Path) -> Path | None:
+    """Dense validation Recall@1 against training time (hours of the run's elapsed_s, summed over its
+    invocations), global and reranked, one line per overlap threshold; one panel per validation scene,
+    the selection scene first -> out (PNG). None when the log holds no dense validation."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    vals = [e for e in log.read() if e["event"] == "val" and "scenes" in e]
+    if not vals:
+        return None
+    select = vals[-1]["select"]
+    names = [select, *sorted({n for e in vals for n in e["scenes"]} - {select})]
+    fig, axes = plt.subplots(1, len(names), figsize=(5.5 * len(names), 4), squeeze=False)
+    colours = {"20": "tab:blue", "40": "tab:orange", "60": "tab:green"}
+    for ax, name in zip(axes[0], names, strict=True):
+        for order, style in (("global", "-"), ("rerank", "--")):
+            for t, colour in colours.items():
+                pts = [
+                    (e["elapsed_s"] / 3600.0, e["scenes"][name][t][order]["r1"])
+                    for e in vals
+                    if name in e["scenes"]
+                    and order in e["scenes"][name][t]
+                    and e["scenes"][name][t][order]["r1"] is not None
+                ]
+                if pts:
+                    ax.plot(
+                        *zip(*pts, strict=True),
+                        style,
+                        color=colour,
+                        marker="o",
+                        ms=3,
+                        label=f"{order}, overlap > {t} %",
+                    )
+        role = "selection (early stopping)" if name == select else "reported beside"
+        ax.set_title(f"{name}: dense-map validation R@1 ({role})", fontsize=9)
+        ax.set_xlabel("training time, hours (all segments)")
+        ax.set_ylabel("Recall@1")
+        ax.set_ylim(0, 1.02)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out

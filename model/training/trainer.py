@@ -6,13 +6,20 @@ Run folder (out_dir):
     last.pt        checkpoint (model.checkpoint format: carries the ModelConfig) of the latest step, with the
                    training model's running BatchNorm statistics (what --resume continues from)
     best.pt        checkpoint with the best validation Recall@1 of the final stage (reranked R@1 when the
-                   stage trains the reranker, global R@1 otherwise), with precise BatchNorm statistics
+                   stage trains the reranker, global R@1 otherwise; with a DenseValidation the mean R@1
+                   over overlap > 20/40/60 % on its selection scene), with precise BatchNorm statistics
                    (batch_norm.py); the final model when there is no val set. The one to ship.
     best_global.pt two_stage only: the best stage-1 checkpoint (stage 2 starts from it)
     state.pt       optimiser, stage, epoch, step, mined pools: what --resume needs beside last.pt
-    log.jsonl      one JSON object per event (step means, validation, mining, checkpoints)
+    log.jsonl      one JSON object per event (step means, validation with the training time elapsed_s,
+                   mining, checkpoints, early stops)
     loss.png       loss curves and validation recall
+    val_curve.png  dense validation R@1 against training time, global and reranked (run_log.py)
     train_config.json
+
+Early stopping (TrainConfig.patience): a stage whose validation metric has not improved for `patience`
+validations in a row ends; the count is part of the resume state, so a run stopped by its budget or killed
+continues the same count.
 
 Determinism: every random draw comes from a numpy Generator seeded by (seed, stage, epoch, step), and
 the model by torch.manual_seed(seed), so a resumed run draws what the uninterrupted run would have.
@@ -43,10 +50,10 @@ from model.training.embedding import embed_frames
 from model.training.frame_table import FrameTable
 from model.training.losses import global_loss, rerank_loss
 from model.training.mining import mine_pools, mining_frames
-from model.training.run_log import RunLog, plot_curves
+from model.training.run_log import RunLog, plot_curves, plot_validation_curve
 from model.training.sampling import TripletSampler, sqrt_shares
 from model.training.schedule import cosine_lr
-from model.training.validation import ValidationSet, validate
+from model.training.validation import DenseValidation, ValidationSet, validate, validate_dense
 from model.variants import ModelConfig
 
 STAGES = ("joint", "global", "rerank")
@@ -67,6 +74,7 @@ class TrainState:
     pools: dict[int, list[int]] = field(default_factory=dict)
     elapsed_s: float = 0.0
     finished: bool = False
+    bad_validations: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -80,6 +88,7 @@ class TrainState:
             "pools": {str(k): list(v) for k, v in self.pools.items()},
             "elapsed_s": self.elapsed_s,
             "finished": self.finished,
+            "bad_validations": self.bad_validations,
         }
 
     @staticmethod
@@ -95,6 +104,7 @@ class TrainState:
             pools={int(k): [int(x) for x in v] for k, v in data["pools"].items()},
             elapsed_s=float(data["elapsed_s"]),
             finished=bool(data["finished"]),
+            bad_validations=int(data.get("bad_validations", 0)),
         )
 
 
@@ -152,7 +162,7 @@ class Trainer:
         table: FrameTable,
         train_frames: np.ndarray,
         out_dir: Path,
-        val: ValidationSet | None,
+        val: ValidationSet | DenseValidation | None,
         init: Path | None,
         progress: bool,
         metadata: dict[str, Any],
@@ -179,21 +189,28 @@ class Trainer:
 
     # ---- setup -------------------------------------------------------------------------------------
     def _load_init(self, init: Path) -> None:
+        """The encoder's weights (and the reranker's) from a checkpoint. Configs may differ where the
+        weights do not: a variant with the same widths but a smaller input (fewer points, smaller pyramid
+        levels, fewer reducer neighbours) starts from the checkpoint's weights unchanged."""
         ckpt = read_checkpoint(init)
-        if (
-            ckpt.config.encoder != self.model.cfg.encoder
-            or ckpt.config.preprocess != self.model.cfg.preprocess
-        ):
-            raise ValueError(
-                f"{init}: its encoder/preprocessing differ from the {self.model.cfg.name} variant's"
-            )
-        encoder = {k[len("encoder.") :]: v for k, v in ckpt.state_dict.items() if k.startswith("encoder.")}
-        self.model.encoder.load_state_dict(encoder, strict=True)
-        if ckpt.config.reranker == self.model.cfg.reranker:
-            reranker = {
-                k[len("reranker.") :]: v for k, v in ckpt.state_dict.items() if k.startswith("reranker.")
-            }
-            self.model.reranker.load_state_dict(reranker, strict=True)
+        for part in ("encoder", "reranker"):
+            module = getattr(self.model, part)
+            weights = {k[len(part) + 1 :]: v for k, v in ckpt.state_dict.items() if k.startswith(part + ".")}
+            own = module.state_dict()
+            same = weights.keys() == own.keys() and all(weights[k].shape == own[k].shape for k in own)
+            if not same:
+                if part == "encoder":
+                    raise ValueError(
+                        f"{init}: its encoder weights do not fit the {self.model.cfg.name} variant"
+                    )
+                continue  # another reranker: it starts from its seeded initialisation
+            module.load_state_dict(weights, strict=True)
+        self.log.write(
+            "init",
+            path=str(init),
+            variant=ckpt.config.name,
+            same_config=ckpt.config == self.model.cfg,
+        )
 
     def _params(self, stage: str) -> list[torch.nn.Parameter]:
         if stage == "global":
@@ -272,30 +289,52 @@ class Trainer:
         statistics once the encoder trains; the training model itself in the reranker stage."""
         return self.model if stage == "rerank" else self._precise(stage, self.state.epoch)
 
-    def _validate(self, stage: str) -> None:
+    def _validate(self, stage: str) -> bool:
+        """Validate, keep the stage's best checkpoint, count validations without improvement; True when
+        early stopping ends the stage (TrainConfig.patience)."""
         if self.val is None:
-            return
+            return False
         started = time.perf_counter()
         usable = self._usable(stage)
-        result = validate(usable, self.val, rerank=stage != "global")
+        if isinstance(self.val, DenseValidation):
+            result = validate_dense(usable, self.val, rerank=stage != "global")
+            metric = result["global"] if stage == "global" else result["rerank"]
+        else:
+            result = validate(usable, self.val, rerank=stage != "global")
+            if result.get("queries", 0) == 0:
+                return False
+            metric = result["global_r1"] if stage == "global" else result["rerank_r1"]
+        keeps_global = stage == "global" and len(self.stages) > 1
+        previous = self.state.best_global if keeps_global else self.state.best
+        if metric > previous + self.cfg.min_delta:
+            self.state.bad_validations = 0
+        else:
+            self.state.bad_validations += 1
         self.log.write(
             "val",
             stage=stage,
             epoch=self.state.epoch,
             total_step=self.state.total_step,
+            elapsed_s=round(self.state.elapsed_s, 1),
             seconds=round(time.perf_counter() - started, 2),
+            metric=metric,
+            best=max(metric, previous),
+            bad_validations=self.state.bad_validations,
             **result,
         )
-        if result.get("queries", 0) == 0:
-            return
-        metric = result["global_r1"] if stage == "global" else result["rerank_r1"]
-        if stage == "global" and len(self.stages) > 1:
-            if metric >= self.state.best_global:
+        if metric >= previous:
+            if keeps_global:
                 self.state.best_global = metric
                 save_checkpoint(self.out / "best_global.pt", usable, self._meta({"val": result}))
-        elif metric >= self.state.best:
-            self.state.best = metric
-            save_checkpoint(self.out / "best.pt", usable, self._meta({"val": result}))
+            else:
+                self.state.best = metric
+                save_checkpoint(self.out / "best.pt", usable, self._meta({"val": result}))
+        if isinstance(self.val, DenseValidation):
+            plot_validation_curve(self.log, self.out / "val_curve.png")
+        return self._patience_spent()
+
+    def _patience_spent(self) -> bool:
+        return self.cfg.patience > 0 and self.state.bad_validations >= self.cfg.patience
 
     # ---- global / joint steps ----------------------------------------------------------------------
     def _mine(self, stage: str, epoch: int) -> None:
@@ -469,7 +508,9 @@ class Trainer:
                 if self._rerank_data is None:
                     self._prepare_rerank()
             total_steps = self.epochs(stage) * self.steps_per_epoch(stage)
-            if self.state.epoch >= self.epochs(stage):
+            if self.state.epoch >= self.epochs(stage) or self._patience_spent():
+                if self._patience_spent():
+                    self.log.write("early_stop", stage=stage, total_step=self.state.total_step)
                 self._next_stage()
                 continue
             if budget.over(self.state.total_step):
@@ -542,7 +583,7 @@ class Trainer:
                 self.state.step_in_epoch = 0
                 ve = self.cfg.val_every
                 if self.state.epoch >= self.epochs(stage) or (ve > 0 and self.state.epoch % ve == 0):
-                    self._validate(stage)
+                    self._validate(stage)  # an early stop is taken at the top of the loop
                 self.save_last()
                 last_ckpt = time.monotonic()
         return False
@@ -551,7 +592,13 @@ class Trainer:
         k = self.stages.index(self.state.stage)
         if k + 1 < len(self.stages):
             self.state = replace(
-                self.state, stage=self.stages[k + 1], epoch=0, step_in_epoch=0, stage_step=0, pools={}
+                self.state,
+                stage=self.stages[k + 1],
+                epoch=0,
+                step_in_epoch=0,
+                stage_step=0,
+                pools={},
+                bad_validations=0,
             )
             self.sampler.set_pools({})
             self._enter_stage(self.state.stage)
@@ -582,7 +629,7 @@ def train(
     table: FrameTable,
     train_frames: np.ndarray,
     out_dir: Path,
-    val: ValidationSet | None = None,
+    val: ValidationSet | DenseValidation | None = None,
     init: Path | None = None,
     resume: bool = False,
     progress: bool = True,

@@ -46,6 +46,7 @@ app.command("sources")(sources_cmd.sources)
 app.command("export")(export_cmd.export)
 app.add_typer(dataset_cmd.app, name="dataset")
 app.command("train")(train_cmd.train)
+app.command("train-curve")(train_cmd.train_curve)
 app.command("eval")(eval_cmd.evaluate)
 
 

@@ -19,6 +19,33 @@ def _fail(error: Exception) -> typer.Exit:
     return typer.Exit(code=2)
 
 
+def _dense_spec(value: str) -> tuple[str, str, Path]:
+    """NAME=SOURCE:PATH -> (name, reader, path)."""
+    name, sep, rest = value.partition("=")
+    kind, colon, path = rest.partition(":")
+    if not sep or not colon or not name or not kind or not path:
+        raise ValueError(
+            f"--dense-val takes NAME=SOURCE:PATH (e.g. rpy=tum:../shared/data/tum/...), got {value!r}"
+        )
+    return name.strip(), kind.strip(), Path(path)
+
+
+def train_curve(
+    run_dir: Annotated[Path, typer.Argument(help="A run folder (its log.jsonl).")],
+    out: Annotated[Path | None, typer.Option(help="PNG to write (default RUN_DIR/val_curve.png).")] = None,
+) -> None:
+    """Plot a run's dense validation Recall@1 against training time, global and reranked (from log.jsonl)."""
+    from model.training.run_log import RunLog, plot_validation_curve
+
+    log = RunLog(run_dir / "log.jsonl")
+    if not log.path.is_file():
+        raise _fail(FileNotFoundError(f"{log.path} not found"))
+    target = out or run_dir / "val_curve.png"
+    if plot_validation_curve(log, target) is None:
+        raise _fail(ValueError(f"{log.path} holds no dense validation (train with --dense-val)"))
+    typer.echo(str(target))
+
+
 def train(
     data: Annotated[
         list[Path] | None,
@@ -84,6 +111,24 @@ def train(
     ] = "bce",
     augment: Annotated[bool, typer.Option(help="Rotation and colour augmentation.")] = True,
     val_every: Annotated[int, typer.Option(min=0, help="Epochs between validation recalls.")] = 1,
+    dense_val: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="Validate on a dense map of a real sequence: NAME=SOURCE:PATH (repeatable; the map is its "
+            "first 60 %, the queries its later frames; replaces --val)."
+        ),
+    ] = None,
+    dense_select: Annotated[
+        str | None,
+        typer.Option(
+            help="The --dense-val scene that picks best.pt and drives --patience (default: the first)."
+        ),
+    ] = None,
+    patience: Annotated[
+        int,
+        typer.Option(min=0, help="Early stopping: end a stage after N validations without gain (0: off)."),
+    ] = 0,
+    min_delta: Annotated[float, typer.Option(min=0.0, help="The gain --patience counts as one.")] = 0.0,
     init: Annotated[Path | None, typer.Option(help="Start from this checkpoint's weights.")] = None,
     resume: Annotated[bool, typer.Option(help="Continue the run in --out from last.pt.")] = False,
     cache_dir: Annotated[
@@ -106,7 +151,7 @@ def train(
     from model.training.sampling import SamplingConfig
     from model.training.threads import set_threads
     from model.training.trainer import train as run_training
-    from model.training.validation import ValidationSet
+    from model.training.validation import DenseScene, DenseValidation, ValidationSet
     from model.variants import get_variant
 
     set_threads(threads)
@@ -123,6 +168,8 @@ def train(
             max_minutes=max_minutes,
             rerank_loss=rerank_loss,  # type: ignore[arg-type]
             val_every=val_every,
+            patience=patience,
+            min_delta=min_delta,
             sampling=SamplingConfig(min_positives=min_positives, queries_per_epoch=queries_per_epoch),
             mining=MiningConfig(every=mining_every, start=mining_start, max_frames=mining_frames),
             augment=AugmentConfig(enabled=augment),
@@ -144,10 +191,10 @@ def train(
             raise ValueError(f"--resume: {out}/last.pt not found")
         started = time.perf_counter()
         table = FrameTable.load(selections, model_cfg.preprocess.pyramid, cache_dir)
-        val_set = None
+        val_set: ValidationSet | DenseValidation | None = None
         val_dirs = list(val) if val is not None else [Path(d) for d in data or []]
         val_sel = []
-        for d in val_dirs:
+        for d in val_dirs if not dense_val else []:
             splits = (
                 json.loads((Path(d) / "splits.json").read_text())
                 if (Path(d) / "splits.json").is_file()
@@ -159,15 +206,38 @@ def train(
             val_set = ValidationSet.of(
                 FrameTable.load(val_sel, model_cfg.preprocess.pyramid, cache_dir), val_queries, seed
             )
+        dense_specs = [_dense_spec(v) for v in dense_val or []]
+        if dense_specs:
+            val_set = DenseValidation(
+                tuple(
+                    DenseScene.build(
+                        name, kind, path, model_cfg.preprocess, cache_dir=out / "dense_val_cache"
+                    )
+                    for name, kind, path in dense_specs
+                ),
+                select=dense_select or dense_specs[0][0],
+            )
+        elif dense_select:
+            raise ValueError("--dense-select needs --dense-val")
+        queries = (
+            sum(len(s.inputs) - s.map_count for s in val_set.scenes)
+            if isinstance(val_set, DenseValidation)
+            else len(val_set.protocol.queries)
+            if val_set
+            else 0
+        )
         typer.echo(
             f"train: {len(table)} frames in {len(table.scenes)} scenes; "
-            f"val: {len(val_set.protocol.queries) if val_set else 0} queries; "
+            f"val: {queries} queries; "
             f"data loaded in {time.perf_counter() - started:.1f} s",
             err=True,
         )
         metadata = {
             "data": [{"root": str(s.root.resolve()), "splits": list(s.splits)} for s in selections],
             "val": [{"root": str(s.root.resolve()), "splits": list(s.splits)} for s in val_sel],
+            "dense_val": [
+                {"name": n, "source": k, "path": str(Path(p).resolve())} for n, k, p in dense_specs
+            ],
             "variant": variant,
         }
         result = run_training(
