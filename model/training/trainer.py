@@ -660,6 +660,9 @@ def train(
         )
         if trainer.stages[0] == "rerank":
             trainer._enter_stage("rerank")
+        # The starting point of the validation curve (an --init model's figures before any step), and the
+        # figure the first stage must beat.
+        trainer._validate(trainer.stages[0])
     budget = _Budget(cfg)
     stopped = trainer.run(budget)
     if not stopped:
