@@ -61,8 +61,14 @@ def env() -> dict[str, str]:
 
 
 def start(args: list[str], log: Path, want_grpc: bool = False) -> tuple[subprocess.Popen, str, str | None]:
-    process = subprocess.Popen([*cli(), "serve", *args], stdout=subprocess.PIPE, stderr=open(log, "ab"),  # noqa: SIM115
-                               env=env(), text=True, start_new_session=True)
+    process = subprocess.Popen(
+        [*cli(), "serve", *args],
+        stdout=subprocess.PIPE,
+        stderr=open(log, "ab"),  # noqa: SIM115
+        env=env(),
+        text=True,
+        start_new_session=True,
+    )
     rest = grpc_addr = None
     while rest is None or (want_grpc and grpc_addr is None):
         line = process.stdout.readline()
@@ -109,9 +115,14 @@ def query_bodies(count: int) -> list[dict]:
         Image.fromarray(f.depth.astype(np.uint16)).save(depth, format="PNG")
         Image.fromarray(f.color).save(color, format="JPEG", quality=90)
         k = f.intrinsics
-        bodies.append({"depth": base64.b64encode(depth.getvalue()).decode(), "depth_scale": float(f.depth_scale),
-                       "color": base64.b64encode(color.getvalue()).decode(),
-                       "intrinsics": {"fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy}})
+        bodies.append(
+            {
+                "depth": base64.b64encode(depth.getvalue()).decode(),
+                "depth_scale": float(f.depth_scale),
+                "color": base64.b64encode(color.getvalue()).decode(),
+                "intrinsics": {"fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy},
+            }
+        )
     return bodies
 
 
@@ -156,22 +167,37 @@ def measure(url: str, bodies: list[dict], clients: int, duration: float, sequent
     for t in threads:
         t.join()
     elapsed = time.perf_counter() - started
-    return {"localize_per_s": round(len(latencies) / elapsed, 2), "client_ms": percentiles(latencies),
-            "errors": errors[0], "replicas_answering": len(replicas),
-            "sequential_ms": percentiles(seq), "client_minus_server_ms_p50": round(float(np.median(gaps)), 2)}
+    return {
+        "localize_per_s": round(len(latencies) / elapsed, 2),
+        "client_ms": percentiles(latencies),
+        "errors": errors[0],
+        "replicas_answering": len(replicas),
+        "sequential_ms": percentiles(seq),
+        "client_minus_server_ms_p50": round(float(np.median(gaps)), 2),
+    }
 
 
 def run_batch(cmd: list[str]) -> dict:
     t = time.perf_counter()
-    done = subprocess.run([*cli(), "batch", *cmd, "--no-progress", "--json"], capture_output=True, text=True,
-                          env=env(), start_new_session=True)
+    done = subprocess.run(
+        [*cli(), "batch", *cmd, "--no-progress", "--json"],
+        capture_output=True,
+        text=True,
+        env=env(),
+        start_new_session=True,
+    )
     wall = time.perf_counter() - t
     if done.returncode not in (0, 1):
         raise RuntimeError(done.stderr[-3000:])
     summary = json.loads(done.stdout.strip().splitlines()[-1])
-    return {"queries": summary["queries"], "queries_per_s": summary["queries_per_s"],
-            "pipeline_s": summary["seconds"], "command_wall_s": round(wall, 1), "errors": summary["errors"],
-            "localize_ms_p50": summary["server_ms_p50"]}
+    return {
+        "queries": summary["queries"],
+        "queries_per_s": summary["queries_per_s"],
+        "pipeline_s": summary["seconds"],
+        "command_wall_s": round(wall, 1),
+        "errors": summary["errors"],
+        "localize_ms_p50": summary["server_ms_p50"],
+    }
 
 
 def main() -> None:
@@ -185,42 +211,102 @@ def main() -> None:
     if os.environ.get(NAMESPACE) != "1":
         os.environ[NAMESPACE] = "1"
         inner = " ".join(f"'{a}'" for a in [sys.executable, *sys.argv])
-        raise SystemExit(subprocess.call(["unshare", "--net", "bash", "-c", f"ip link set lo up && exec {inner}"]))
+        raise SystemExit(
+            subprocess.call(["unshare", "--net", "bash", "-c", f"ip link set lo up && exec {inner}"])
+        )
     from service.settings import shipped_model_dir
 
     model = shipped_model_dir()
     work = Path(tempfile.mkdtemp(prefix="bench-ray-"))
     store = work / "store"
-    report: dict = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "load_before": os.getloadavg(),
-                    "cpus": os.cpu_count(), "duration_s": args.duration, "clients": args.clients}
-    subprocess.run([*cli(), "ingest", str(SEQUENCE), "--map", "desk", "--source", "tum", "--stride", "20",
-                    "--store", str(store), "--model-dir", str(model), "--json"], check=True, capture_output=True, env=env())
+    report: dict = {
+        "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        "load_before": os.getloadavg(),
+        "cpus": os.cpu_count(),
+        "duration_s": args.duration,
+        "clients": args.clients,
+    }
+    subprocess.run(
+        [
+            *cli(),
+            "ingest",
+            str(SEQUENCE),
+            "--map",
+            "desk",
+            "--source",
+            "tum",
+            "--stride",
+            "20",
+            "--store",
+            str(store),
+            "--model-dir",
+            str(model),
+            "--json",
+        ],
+        check=True,
+        capture_output=True,
+        env=env(),
+    )
     bodies = query_bodies(36)
     common = ["--store", str(store), "--model-dir", str(model), "--host", "127.0.0.1", "--http-port", "0"]
     serving = {}
     process, url, grpc_addr = start([*common, "--grpc-port", "0"], work / "plain.log", want_grpc=True)
     try:
         serving["plain"] = measure(url, bodies, args.clients, args.duration, args.sequential)
-        report["batch_plain"] = run_batch([str(SEQUENCE), "--map", "desk", "--source", "tum",
-                                           "--limit", str(args.batch_queries), "--url", grpc_addr,
-                                           "--out", str(work / "plain.jsonl")])
+        report["batch_plain"] = run_batch(
+            [
+                str(SEQUENCE),
+                "--map",
+                "desk",
+                "--source",
+                "tum",
+                "--limit",
+                str(args.batch_queries),
+                "--url",
+                grpc_addr,
+                "--out",
+                str(work / "plain.jsonl"),
+            ]
+        )
     finally:
         stop(process)
     for replicas in (1, 2):
-        process, url, _ = start([*common, "--engine", "ray", "--no-grpc", "--replicas", str(replicas),
-                                 "--replica-cpus", "1"], work / f"ray{replicas}.log")
+        process, url, _ = start(
+            [*common, "--engine", "ray", "--no-grpc", "--replicas", str(replicas), "--replica-cpus", "1"],
+            work / f"ray{replicas}.log",
+        )
         try:
-            serving[f"ray_{replicas}_replica"] = measure(url, bodies, args.clients, args.duration, args.sequential)
+            serving[f"ray_{replicas}_replica"] = measure(
+                url, bodies, args.clients, args.duration, args.sequential
+            )
         finally:
             stop(process)
     for name in ("ray_1_replica", "ray_2_replica"):
         serving[name]["serve_overhead_ms_p50"] = round(
-            serving[name]["client_minus_server_ms_p50"] - serving["plain"]["client_minus_server_ms_p50"], 2)
+            serving[name]["client_minus_server_ms_p50"] - serving["plain"]["client_minus_server_ms_p50"], 2
+        )
     report["serving"] = serving
-    report["batch_ray"] = run_batch([str(SEQUENCE), "--map", "desk", "--source", "tum",
-                                     "--limit", str(args.batch_queries), "--engine", "ray", "--actors", "2",
-                                     "--store", str(store), "--model-dir", str(model),
-                                     "--out", str(work / "ray.jsonl")])
+    report["batch_ray"] = run_batch(
+        [
+            str(SEQUENCE),
+            "--map",
+            "desk",
+            "--source",
+            "tum",
+            "--limit",
+            str(args.batch_queries),
+            "--engine",
+            "ray",
+            "--actors",
+            "2",
+            "--store",
+            str(store),
+            "--model-dir",
+            str(model),
+            "--out",
+            str(work / "ray.jsonl"),
+        ]
+    )
     report["load_after"] = os.getloadavg()
     text = json.dumps(report, indent=1)
     print(text)

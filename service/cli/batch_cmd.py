@@ -51,8 +51,25 @@ def _fail(message: str, exit_code: int, as_json: bool, **extra: Any) -> None:
     raise typer.Exit(exit_code)
 
 
-def _batch_on_ray(path, map_id, out, source, stride, limit, top_n, top_k, rerank, pose, as_json, progress,
-                  store, model_dir, actors, address, num_cpus) -> None:
+def _batch_on_ray(
+    path,
+    map_id,
+    out,
+    source,
+    stride,
+    limit,
+    top_n,
+    top_k,
+    rerank,
+    pose,
+    as_json,
+    progress,
+    store,
+    model_dir,
+    actors,
+    address,
+    num_cpus,
+) -> None:
     """`--engine ray` (service.cluster.batch_engine): same inputs, output lines and exit codes 0-2."""
     try:
         from service.cluster.batch_engine import BatchEngineError, BatchJob, PipelineConfig, run_job
@@ -65,12 +82,14 @@ def _batch_on_ray(path, map_id, out, source, stride, limit, top_n, top_k, rerank
 
     overrides = {"store": store, "model_dir": model_dir}
     # One worker thread per actor (Ray runs the actors in parallel); the map version stays the one opened.
-    settings = Settings(**{k: v for k, v in overrides.items() if v is not None}, worker_threads=1,
-                        refresh_interval_s=0)
+    settings = Settings(
+        **{k: v for k, v in overrides.items() if v is not None}, worker_threads=1, refresh_interval_s=0
+    )
     job = BatchJob(map_id, str(path), source, stride, limit, top_n, top_k, rerank, pose)
     try:
-        summary = run_job(settings, job, PipelineConfig(actors=actors), RaySessionConfig(address, num_cpus),
-                          out, progress)
+        summary = run_job(
+            settings, job, PipelineConfig(actors=actors), RaySessionConfig(address, num_cpus), out, progress
+        )
     except (BatchInputError, ServiceError) as exc:
         _fail(str(exc), EXIT_BAD_INPUT, as_json)
     except BatchEngineError as exc:  # lines written so far stay; a rerun resumes after them
@@ -78,10 +97,12 @@ def _batch_on_ray(path, map_id, out, source, stride, limit, top_n, top_k, rerank
     if as_json:
         typer.echo(json.dumps(summary))
     else:
-        typer.echo(f"{summary['answered']} new of {summary['queries']} queries in {summary['seconds']} s "
-                   f"({summary['queries_per_s']} q/s, {summary['resumed_after']} kept from an earlier run): "
-                   f"{summary['localized']} localized, {summary['not_localized']} not localized, "
-                   f"{summary['errors']} errors -> {out}")
+        typer.echo(
+            f"{summary['answered']} new of {summary['queries']} queries in {summary['seconds']} s "
+            f"({summary['queries_per_s']} q/s, {summary['resumed_after']} kept from an earlier run): "
+            f"{summary['localized']} localized, {summary['not_localized']} not localized, "
+            f"{summary['errors']} errors -> {out}"
+        )
     raise typer.Exit(summary["exit_code"])
 
 
@@ -135,8 +156,25 @@ def batch(
 ) -> None:
     """Localize many query frames over gRPC (LocalizeStream) and write JSON lines of results."""
     if engine == "ray":
-        _batch_on_ray(path, map_id, out, source, stride, limit, top_n, top_k, rerank, pose, as_json,
-                      progress, store, model_dir, actors, address, num_cpus)
+        _batch_on_ray(
+            path,
+            map_id,
+            out,
+            source,
+            stride,
+            limit,
+            top_n,
+            top_k,
+            rerank,
+            pose,
+            as_json,
+            progress,
+            store,
+            model_dir,
+            actors,
+            address,
+            num_cpus,
+        )
     if engine != "plain":
         _fail("--engine must be plain or ray", EXIT_BAD_INPUT, as_json)
     import grpc

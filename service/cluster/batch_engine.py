@@ -111,7 +111,9 @@ def query_refs(job: BatchJob) -> list[dict[str, Any]]:
         else:
             from service.cli.batch_inputs import _json_frames
 
-            rows.extend({"index": len(rows) + k, "file": str(f), "at": k} for k in range(len(_json_frames(f))))
+            rows.extend(
+                {"index": len(rows) + k, "file": str(f), "at": k} for k in range(len(_json_frames(f)))
+            )
     if not rows:
         raise BatchInputError(f"{path}: no frames")
     return rows
@@ -186,7 +188,11 @@ class AnswerActor:
         for index, frame_id, known, blob in zip(
             batch["index"].tolist(), batch["frame_id"], batch["known_pose"], batch["frame"], strict=True
         ):
-            line: dict[str, Any] = {"index": int(index), "frame_id": frame_id or None, "known_pose": json.loads(known)}
+            line: dict[str, Any] = {
+                "index": int(index),
+                "frame_id": frame_id or None,
+                "known_pose": json.loads(known),
+            }
             try:
                 result = self.recognizer.localize(
                     self.job.map_id,
@@ -289,7 +295,11 @@ def run_job(settings, job: BatchJob, pipeline: PipelineConfig, session, out: Pat
     ordered = sorted(server_ms)
 
     def pct(q: float) -> float | None:
-        return round(ordered[min(len(ordered) - 1, int(round(q / 100 * (len(ordered) - 1))))], 2) if ordered else None
+        return (
+            round(ordered[min(len(ordered) - 1, int(round(q / 100 * (len(ordered) - 1))))], 2)
+            if ordered
+            else None
+        )
 
     return {
         "ok": counts["errors"] == 0,

@@ -16,6 +16,7 @@ the new one, never part of a commit: a version becomes visible with its manifest
 
 from __future__ import annotations
 
+import logging
 import signal
 import socket
 import threading
@@ -70,7 +71,10 @@ class ReplicaHeader:
 
         async def send_named(message) -> None:
             if message["type"] == "http.response.start":
-                message = {**message, "headers": [*message.get("headers", []), (b"x-placerec-replica", self.value)]}
+                message = {
+                    **message,
+                    "headers": [*message.get("headers", []), (b"x-placerec-replica", self.value)],
+                }
             await send(message)
 
         await self.app(scope, receive, send_named)
@@ -118,11 +122,16 @@ def run(settings, engine: ServeEngineConfig, session: RaySessionConfig) -> None:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     try:
-        serve.start(http_options={"host": settings.host, "port": port}, logging_config={"log_level": "WARNING"})
+        serve.start(
+            http_options={"host": settings.host, "port": port}, logging_config={"log_level": "WARNING"}
+        )
         serve.run(build_deployment(settings, engine), name=APP_NAME, route_prefix="/", blocking=False)
         shown = f"[{settings.host}]" if ":" in settings.host else settings.host
         print(f"placerec: REST on http://{shown}:{port}", flush=True)
-        print(f"placerec: Ray Serve, {engine.replicas} replica(s), Ray at {session.address or 'local'}", flush=True)
+        print(
+            f"placerec: Ray Serve, {engine.replicas} replica(s), Ray at {session.address or 'local'}",
+            flush=True,
+        )
         while not stop.wait(1.0):
             pass
     finally:
@@ -130,6 +139,8 @@ def run(settings, engine: ServeEngineConfig, session: RaySessionConfig) -> None:
             serve.delete(APP_NAME)
             if session.local:
                 serve.shutdown()
+        except Exception:  # noqa: BLE001 - a failed start must surface its own error, not this one
+            logging.getLogger(__name__).exception("removing the Serve application failed")
         finally:
             stop_ray()
 

@@ -34,9 +34,26 @@ def job(tmp_path_factory, shared_data: Path) -> tuple[Path, Path, Path]:
     store = tmp_path_factory.mktemp("ray-batch") / "store"
     sequence = shared_data / SEQUENCE
     subprocess.run(
-        [*placerec_cli(), "ingest", str(sequence), "--map", "desk", "--source", "tum", "--stride", "50",
-         "--store", str(store), "--model-dir", str(model), "--json"],
-        check=True, capture_output=True, env=quiet_env(), timeout=300,
+        [
+            *placerec_cli(),
+            "ingest",
+            str(sequence),
+            "--map",
+            "desk",
+            "--source",
+            "tum",
+            "--stride",
+            "50",
+            "--store",
+            str(store),
+            "--model-dir",
+            str(model),
+            "--json",
+        ],
+        check=True,
+        capture_output=True,
+        env=quiet_env(),
+        timeout=300,
     )
     return store, model, sequence
 
@@ -48,9 +65,26 @@ def _lines(path: Path) -> list[dict]:
 def test_ray_batch_resumes_after_kill_and_equals_plain(job, tmp_path: Path) -> None:
     store, model, sequence = job
     ray_out = tmp_path / "ray.jsonl"
-    ray_cmd = [*placerec_cli(), "batch", str(sequence), "--map", "desk", *QUERIES, "--engine", "ray",
-               "--store", str(store), "--model-dir", str(model), "--num-cpus", "2", "--no-progress",
-               "--out", str(ray_out), "--json"]
+    ray_cmd = [
+        *placerec_cli(),
+        "batch",
+        str(sequence),
+        "--map",
+        "desk",
+        *QUERIES,
+        "--engine",
+        "ray",
+        "--store",
+        str(store),
+        "--model-dir",
+        str(model),
+        "--num-cpus",
+        "2",
+        "--no-progress",
+        "--out",
+        str(ray_out),
+        "--json",
+    ]
     log = open(tmp_path / "ray-batch.log", "ab")  # noqa: SIM115
     first = subprocess.Popen(ray_cmd, stdout=log, stderr=log, env=quiet_env(), start_new_session=True)
     deadline = time.monotonic() + 240
@@ -61,10 +95,13 @@ def test_ray_batch_resumes_after_kill_and_equals_plain(job, tmp_path: Path) -> N
     os.killpg(first.pid, signal.SIGKILL)  # the driver and its local Ray, mid-job
     first.wait(timeout=30)
     written = ray_out.read_bytes().count(b"\n")
-    assert 2 <= written < 12, f"the kill came after {written} of 12 lines; {(tmp_path / 'ray-batch.log').read_text()[-3000:]}"
+    assert 2 <= written < 12, (
+        f"the kill came after {written} of 12 lines; {(tmp_path / 'ray-batch.log').read_text()[-3000:]}"
+    )
 
-    rerun = subprocess.run(ray_cmd, capture_output=True, text=True, env=quiet_env(), timeout=300,
-                           start_new_session=True)
+    rerun = subprocess.run(
+        ray_cmd, capture_output=True, text=True, env=quiet_env(), timeout=300, start_new_session=True
+    )
     assert rerun.returncode == 0, rerun.stderr[-3000:]
     summary = json.loads(rerun.stdout.strip().splitlines()[-1])
     assert summary["resumed_after"] >= written - 1 and summary["queries"] == 12
@@ -75,9 +112,23 @@ def test_ray_batch_resumes_after_kill_and_equals_plain(job, tmp_path: Path) -> N
     try:
         plain_out = tmp_path / "plain.jsonl"
         done = subprocess.run(
-            [*placerec_cli(), "batch", str(sequence), "--map", "desk", *QUERIES, "--url", plain.grpc_addr,
-             "--no-progress", "--out", str(plain_out)],
-            capture_output=True, text=True, env=quiet_env(), timeout=300,
+            [
+                *placerec_cli(),
+                "batch",
+                str(sequence),
+                "--map",
+                "desk",
+                *QUERIES,
+                "--url",
+                plain.grpc_addr,
+                "--no-progress",
+                "--out",
+                str(plain_out),
+            ],
+            capture_output=True,
+            text=True,
+            env=quiet_env(),
+            timeout=300,
         )
         assert done.returncode == 0, done.stderr[-3000:]
     finally:
@@ -85,10 +136,16 @@ def test_ray_batch_resumes_after_kill_and_equals_plain(job, tmp_path: Path) -> N
     plain_lines = _lines(plain_out)
     assert len(plain_lines) == 12
     for got, want in zip(ray_lines, plain_lines, strict=True):
-        assert (got["index"], got["frame_id"], got["known_pose"]) == (want["index"], want["frame_id"], want["known_pose"])
+        assert (got["index"], got["frame_id"], got["known_pose"]) == (
+            want["index"],
+            want["frame_id"],
+            want["known_pose"],
+        )
         assert got["status"] == want["status"] and got["map_version"] == want["map_version"]
         assert [m["frame_id"] for m in got["matches"]] == [m["frame_id"] for m in want["matches"]]
-        np.testing.assert_allclose([m["score"] for m in got["matches"]], [m["score"] for m in want["matches"]], atol=1e-5)
+        np.testing.assert_allclose(
+            [m["score"] for m in got["matches"]], [m["score"] for m in want["matches"]], atol=1e-5
+        )
         if want["pose"] is None:
             assert got["pose"] is None
         else:

@@ -48,13 +48,32 @@ def run_in_loopback_namespace(checks: str, timeout_s: float) -> None:
     # A base folder of its own: pytest's default one is pruned by every other pytest run on the machine,
     # which would delete the store under a running Ray job.
     basetemp = tempfile.mkdtemp(prefix=f"placerec-{Path(checks).stem}-")
-    inner = [sys.executable, "-m", "pytest", "-q", "-x", "-rs", "-p", "no:cacheprovider", "-p", "no:xdist",
-             "--basetemp", basetemp, "-o", "python_files=*_checks.py", str(Path(__file__).parent / checks)]
+    inner = [
+        sys.executable,
+        "-m",
+        "pytest",
+        "-q",
+        "-x",
+        "-rs",
+        "-p",
+        "no:cacheprovider",
+        "-p",
+        "no:xdist",
+        "--basetemp",
+        basetemp,
+        "-o",
+        "python_files=*_checks.py",
+        str(Path(__file__).parent / checks),
+    ]
     script = "ip link set lo up && exec " + " ".join(f"'{a}'" for a in inner)
     try:
         done = subprocess.run(
             ["unshare", "--net", "bash", "-c", script],
-            cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout_s,
+            cwd=ROOT,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=timeout_s,
         )
     except subprocess.TimeoutExpired as exc:
         pytest.fail(f"{checks} did not finish in {timeout_s:.0f} s:\n{(exc.stdout or b'')[-4000:]!r}")

@@ -16,15 +16,34 @@ _REST = re.compile(r"^placerec: REST on (http://\S+)$")
 
 
 def start_ray_server(
-    store: Path, model_dir: Path, log: Path, args: list[str], env: dict[str, str] | None = None,
+    store: Path,
+    model_dir: Path,
+    log: Path,
+    args: list[str],
+    env: dict[str, str] | None = None,
     timeout_s: float = 300.0,
 ) -> Server:
     """Start `placerec serve --engine ray ARGS` on a free port; return once /readyz answers 200."""
-    cmd = [*placerec_cli(), "serve", "--engine", "ray", "--no-grpc", "--store", str(store),
-           "--model-dir", str(model_dir), "--host", "127.0.0.1", "--http-port", "0", *args]
+    cmd = [
+        *placerec_cli(),
+        "serve",
+        "--engine",
+        "ray",
+        "--no-grpc",
+        "--store",
+        str(store),
+        "--model-dir",
+        str(model_dir),
+        "--host",
+        "127.0.0.1",
+        "--http-port",
+        "0",
+        *args,
+    ]
     log_file = open(log, "ab")  # noqa: SIM115 (owned by the process for its lifetime)
-    process = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=log_file, env=quiet_env(env),
-                               text=True, start_new_session=True)
+    process = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=log_file, env=quiet_env(env), text=True, start_new_session=True
+    )
     deadline = time.monotonic() + timeout_s
     assert process.stdout is not None
     url = None
@@ -32,7 +51,9 @@ def start_ray_server(
         line = process.stdout.readline()
         if not line:
             process.wait(timeout=30)
-            raise RuntimeError(f"serve --engine ray exited with {process.returncode}:\n{log.read_text()[-4000:]}")
+            raise RuntimeError(
+                f"serve --engine ray exited with {process.returncode}:\n{log.read_text()[-4000:]}"
+            )
         if m := _REST.match(line.strip()):
             url = m.group(1)
         if time.monotonic() > deadline:

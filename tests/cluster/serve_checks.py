@@ -47,7 +47,9 @@ def ray_server(tmp_path_factory, model) -> Iterator[tuple[server_process.Server,
     """(the Ray server, its store folder)."""
     root = tmp_path_factory.mktemp("ray-serve")
     server = start_ray_server(
-        root / "store", model, root / "ray.log",
+        root / "store",
+        model,
+        root / "ray.log",
         ["--replicas", "2", "--num-cpus", "2", "--replica-cpus", "1", "--workers", "2"],
         # The settings (flags and PLACEREC_*) are read once by the command and travel to the replicas.
         env={"PLACEREC_REFRESH_INTERVAL_S": str(REFRESH_S)},
@@ -96,7 +98,9 @@ def test_ingest_localize_two_replicas_equal_plain(ray_server, sequence, model, t
             time.sleep(0.05)
         visible_after = time.monotonic() - committed
         assert len(seen) == 2 and set(seen.values()) == {6}, seen
-        assert visible_after < 2 * REFRESH_S + 3.0, f"replicas saw the new version after {visible_after:.1f} s"
+        assert visible_after < 2 * REFRESH_S + 3.0, (
+            f"replicas saw the new version after {visible_after:.1f} s"
+        )
 
         queries = [query_of(frame_body(sequence[i])) for i in QUERY_FRAMES]
         ray_answers, replicas = {}, set()
@@ -110,8 +114,7 @@ def test_ingest_localize_two_replicas_equal_plain(ray_server, sequence, model, t
         openapi_ray = http.get("/openapi.json").json()
         missing_ray = http.get("/v1/maps/nope")
 
-    plain = server_process.start(store, model, tmp_path / "plain.log",
-                                 args=["--no-grpc"])
+    plain = server_process.start(store, model, tmp_path / "plain.log", args=["--no-grpc"])
     try:
         with httpx.Client(base_url=plain.rest_url, timeout=120) as http:
             plain_answers = [_localize(http, q)[0] for q in queries]
@@ -122,7 +125,11 @@ def test_ingest_localize_two_replicas_equal_plain(ray_server, sequence, model, t
 
     assert openapi_ray == openapi_plain
     assert missing_ray.status_code == missing_plain.status_code == 404
-    assert missing_ray.headers["content-type"] == missing_plain.headers["content-type"] == "application/problem+json"
+    assert (
+        missing_ray.headers["content-type"]
+        == missing_plain.headers["content-type"]
+        == "application/problem+json"
+    )
     assert {k: v for k, v in missing_ray.json().items() if k != "request_id"} == {
         k: v for k, v in missing_plain.json().items() if k != "request_id"
     }
@@ -132,8 +139,9 @@ def test_ingest_localize_two_replicas_equal_plain(ray_server, sequence, model, t
             assert got["status"] == expected["status"]
             assert got["map_version"] == expected["map_version"]
             assert [m["frame_id"] for m in got["matches"]] == [m["frame_id"] for m in expected["matches"]]
-            np.testing.assert_allclose([m["score"] for m in got["matches"]],
-                                       [m["score"] for m in expected["matches"]], atol=1e-5)
+            np.testing.assert_allclose(
+                [m["score"] for m in got["matches"]], [m["score"] for m in expected["matches"]], atol=1e-5
+            )
             if expected["pose"] is None:
                 assert got["pose"] is None
             else:

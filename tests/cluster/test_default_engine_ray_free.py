@@ -43,7 +43,9 @@ def test_only_the_cluster_package_imports_ray_and_the_commands_import_it_lazily(
                 wrong.append(f"{rel} imports {module} {'at module level' if top else ''}")
     for root in ("index", "model", "proto"):
         for path in sorted((ROOT / root).rglob("*.py")):
-            wrong += [f"{path.relative_to(ROOT)} imports {m}" for m, _ in _imports(path) if m.split(".")[0] == "ray"]
+            wrong += [
+                f"{path.relative_to(ROOT)} imports {m}" for m, _ in _imports(path) if m.split(".")[0] == "ray"
+            ]
     assert wrong == []
 
 
@@ -56,5 +58,7 @@ def test_the_plain_serving_path_loads_no_ray() -> None:
         "create_app(None, Settings())\n"
         "print(sorted(m for m in sys.modules if m == 'ray' or m.startswith('ray.')))\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True, timeout=120)
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True, timeout=120
+    )
     assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout + out.stderr
