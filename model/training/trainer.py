@@ -660,9 +660,11 @@ def train(
         )
         if trainer.stages[0] == "rerank":
             trainer._enter_stage("rerank")
-        # The starting point of the validation curve (an --init model's figures before any step), and the
-        # figure the first stage must beat.
-        trainer._validate(trainer.stages[0])
+        if init is not None:
+            # The starting point of the validation curve (the --init model's figures before any step),
+            # and the figure the first stage must beat: best.pt stays the init model when training never
+            # does better. (From a random init there is nothing worth keeping.)
+            trainer._validate(trainer.stages[0])
     budget = _Budget(cfg)
     stopped = trainer.run(budget)
     if not stopped:
