@@ -3,9 +3,18 @@
 Every error names what it is about (map, frame, field, file) so that the service can turn it into a
 precise problem response without parsing messages. They all derive from `StoreError`; the ones that
 mean "no such thing" also derive from `LookupError`, the ones that mean "bad input" from `ValueError`.
+
+Failures inside Lance become `CorruptMapError` (`lance_errors`, at the end): Lance reports I/O and
+decoding problems as OSError/ValueError/RuntimeError, and a Rust panic (which a malformed file can
+trigger) as pyo3's `PanicException`, a `BaseException` that `except Exception` does not catch. Reads and
+writes of records go through `lance_errors`, so every such failure is a typed error naming the map
+instead of a panic escaping to the caller.
 """
 
 from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
 
 
 class StoreError(Exception):
@@ -142,3 +151,24 @@ class KeypointsUnavailable(StoreError):
             f"map {map_name!r} was created without keypoints; re-ingest it to verify poses with keypoints"
         )
         self.map_name = map_name
+
+
+# Lance failures ---------------------------------------------------------------------------------------
+def is_lance_panic(exc: BaseException) -> bool:
+    """Whether `exc` is a Rust panic surfaced by pyo3."""
+    return type(exc).__name__ == "PanicException"
+
+
+@contextlib.contextmanager
+def lance_errors(map_name: str, what: str, path: str | None = "records.lance") -> Iterator[None]:
+    """Re-raise Lance failures in the body as `CorruptMapError(map_name, "Lance failed to <what>")`."""
+    try:
+        yield
+    except StoreError:
+        raise
+    except (OSError, ValueError, RuntimeError) as exc:
+        raise CorruptMapError(map_name, f"Lance failed to {what}: {exc}", path) from exc
+    except BaseException as exc:
+        if is_lance_panic(exc):
+            raise CorruptMapError(map_name, f"Lance panicked trying to {what}: {exc}", path) from exc
+        raise

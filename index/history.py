@@ -27,8 +27,7 @@ from pathlib import Path
 import lance
 
 from index.config import HistoryPolicy
-from index.errors import CorruptMapError
-from index.lance_errors import lance_errors
+from index.errors import CorruptMapError, lance_errors
 from index.manifest import Manifest
 from index.verify import RECORDS_DIR, lance_manifest_paths
 

@@ -45,6 +45,7 @@ from index.errors import (
     MapNotFound,
     StoreError,
     VersionNotFound,
+    lance_errors,
 )
 from index.history import (
     DELETED_SHARE,
@@ -57,7 +58,6 @@ from index.history import (
     tracked_paths,
 )
 from index.index_cache import CACHE_DIR, prune_caches, write_cache
-from index.lance_errors import lance_errors
 from index.locks import WRITER_LOCK, LockGone, exclusive_lock
 from index.manifest import MANIFEST_NAME, Manifest, VersionEntry, load_manifest, save_manifest
 from index.names import validate_frame_id

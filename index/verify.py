@@ -19,8 +19,7 @@ import lance
 
 from index.checksums import FileSum, verify_files
 from index.config import VerifyMode
-from index.errors import CorruptMapError
-from index.lance_errors import lance_errors
+from index.errors import CorruptMapError, lance_errors
 from index.manifest import MANIFEST_NAME, Manifest, VersionEntry
 
 log = logging.getLogger(__name__)

@@ -30,10 +30,10 @@ from index.errors import (
     KeypointsUnavailable,
     MapNotFound,
     VersionGone,
+    lance_errors,
 )
 from index.faiss_index import VectorIndex, choose_kind
 from index.index_cache import CacheHeader, CacheInvalid, list_caches, read_cache
-from index.lance_errors import lance_errors
 from index.manifest import Manifest, VersionEntry, load_manifest
 from index.records import FrameRecord, Intrinsics, Keypoints
 from index.schema import (

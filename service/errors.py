@@ -7,6 +7,11 @@ data, so REST and gRPC map errors with a table lookup rather than an if-chain, a
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from index import StoreError
+
 
 class ServiceError(Exception):
     """Base class of every error the recognizer raises on purpose (never a server fault)."""
@@ -98,3 +103,49 @@ class MapBusy(ServiceError):
     http_status = 409
     grpc_code = "ABORTED"
     title = "Map busy"
+
+
+def service_error(exc: StoreError) -> ServiceError:
+    """The service error a map-store (`index`) error means for the client, in one table so both transports
+    agree (the message keeps the store's detail)."""
+    # Imported here: every module imports this one, and only the recognizer needs the store.
+    from index import (
+        CorruptExportError,
+        CorruptMapError,
+        FrameNotFound,
+        InvalidMapName,
+        InvalidRecord,
+        KeypointsUnavailable,
+        MapClosed,
+        MapExists,
+        MapNotFound,
+        ModelMismatch,
+        VersionNotFound,
+    )
+    from index import MapBusy as StoreMapBusy
+
+    message = str(exc)
+    if isinstance(exc, InvalidMapName):
+        return InvalidInput(message, "map_id")
+    if isinstance(exc, InvalidRecord):
+        return InvalidInput(message, exc.field)
+    if isinstance(exc, (MapNotFound, MapClosed)):  # closed: deleted while the request ran
+        return NotFound(message, "map_id")
+    if isinstance(exc, FrameNotFound):
+        return NotFound(message, "frame_id")
+    if isinstance(exc, VersionNotFound):
+        return NotFound(message, "version")
+    if isinstance(exc, MapExists):
+        return AlreadyExists(message, "map_id")
+    if isinstance(exc, KeypointsUnavailable):
+        return FailedPrecondition(message, "map_id")
+    if isinstance(exc, ModelMismatch):
+        return FailedPrecondition(message, "model_fingerprint")
+    if isinstance(exc, CorruptExportError):
+        return InvalidInput(message, "path")
+    if isinstance(exc, CorruptMapError):
+        # Never served: the operator must restore or re-import the map.
+        return Unavailable(message, "map_id")
+    if isinstance(exc, StoreMapBusy):
+        return MapBusy(message, "map_id")
+    return Unavailable(message)

@@ -45,7 +45,14 @@ from model.geometry.registration.keypoints import ORB_BYTES, FrameKeypoints, fra
 from model.ranking import final_scores
 from service import map_overview
 from service.decode import DecodeLimits, decode_frame
-from service.errors import FailedPrecondition, InvalidInput, ServiceError, TooLarge, Unavailable
+from service.errors import (
+    FailedPrecondition,
+    InvalidInput,
+    ServiceError,
+    TooLarge,
+    Unavailable,
+    service_error,
+)
 from service.frames import DecodedPoints, FrameInput
 from service.map_refresher import MapRefresher
 from service.metrics import ServiceMetrics
@@ -63,7 +70,6 @@ from service.results import (
 )
 from service.runtime import Embedding, ModelLoadError, ModelRuntime, RuntimeConfig, RuntimeInputError
 from service.settings import Settings
-from service.store_errors import service_error
 
 log = logging.getLogger(__name__)
 

@@ -4,7 +4,8 @@ Service errors carry their own status and field; FastAPI's request validation er
 the failing fields (at most MAX_LISTED_ERRORS of them, and the count of the rest, so a body of 300 000
 bad items cannot make a 300 000-entry answer); unknown routes and other HTTP errors keep their status;
 a wrong method answers 405 with `Allow` listing every method the path has; anything unexpected becomes
-a 500 problem (logged with the request id), never an HTML or plain-text page.
+a 500 problem (logged with the request id), never an HTML or plain-text page. `ERRORS` is what every
+route documents of these in OpenAPI.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 
 from service.errors import ServiceError
+from service.rest.models import Problem
 from service.rest.request_id import current_request_id, log_safe
 
 log = logging.getLogger(__name__)
@@ -40,6 +42,31 @@ _HTTP_TITLES = {
     422: "Invalid input",
     500: "Internal error",
     503: "Service unavailable",
+}
+
+
+# The error responses every route documents in OpenAPI (all application/problem+json).
+_PROBLEM = {"application/problem+json": {"schema": Problem.model_json_schema()}}
+
+
+def _documented(description: str) -> dict[str, Any]:
+    return {"description": description, "content": _PROBLEM}
+
+
+ERRORS: dict[int | str, dict[str, Any]] = {
+    400: _documented("Malformed request"),
+    401: _documented("Missing or unknown API key"),
+    403: _documented("The API key lacks the scope"),
+    404: _documented("No such map or frame"),
+    409: _documented(
+        "Already exists, the map was encoded by another model, or the map is busy (another writer)"
+    ),
+    413: _documented("Body, image or batch over the limit"),
+    422: _documented("A field is invalid (the problem names it)"),
+    503: _documented(
+        "Starting up, the map is unavailable, or the server is at its work limit (see Retry-After)"
+    ),
+    504: _documented("Not done within the server's deadline (localize and ingest)"),
 }
 
 

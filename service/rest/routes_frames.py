@@ -9,8 +9,7 @@ from service.errors import InvalidInput
 from service.rest.context import Ctx
 from service.rest.convert import frame_input, frame_out, ingest_out
 from service.rest.models import DeletedOut, FrameOut, IngestOut, IngestRequest
-from service.rest.problems import no_frame_stored
-from service.rest.responses import ERRORS
+from service.rest.problems import ERRORS, no_frame_stored
 from service.results import IngestOutcome
 
 router = APIRouter(prefix="/v1/maps/{map_id}/frames", tags=["frames"])

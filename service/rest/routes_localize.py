@@ -7,7 +7,7 @@ from fastapi import APIRouter, Request
 from service.rest.context import Ctx
 from service.rest.convert import frame_input, localize_out
 from service.rest.models import LocalizeOut, LocalizeRequest
-from service.rest.responses import ERRORS
+from service.rest.problems import ERRORS
 
 router = APIRouter(prefix="/v1/maps/{map_id}", tags=["localize"])
 

@@ -7,7 +7,7 @@ from fastapi import APIRouter, Request, Response
 from service.rest.context import Ctx, authorize, bearer_key
 from service.rest.convert import map_out
 from service.rest.models import CreateMapRequest, MapList, MapOut
-from service.rest.responses import ERRORS
+from service.rest.problems import ERRORS
 
 router = APIRouter(prefix="/v1/maps", tags=["maps"])
 

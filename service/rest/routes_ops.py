@@ -7,7 +7,7 @@ from collections.abc import Callable
 from fastapi import APIRouter, Request, Response
 
 from service.rest.context import Ctx, RestContext, bearer_key
-from service.rest.responses import ERRORS
+from service.rest.problems import ERRORS
 
 router = APIRouter(tags=["operations"])
 

@@ -22,8 +22,7 @@ from service.frames import FrameInput
 from service.rest.context import Ctx
 from service.rest.convert import ingest_out, localize_out
 from service.rest.models import IngestOut, LocalizeOut
-from service.rest.problems import no_frame_stored
-from service.rest.responses import ERRORS
+from service.rest.problems import ERRORS, no_frame_stored
 
 router = APIRouter(prefix="/v1/maps/{map_id}", tags=["points"])
 

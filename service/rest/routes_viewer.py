@@ -18,7 +18,7 @@ from pydantic import BaseModel, Field
 from service.map_overview import VIEWER_CLOUD_POINTS, MapCloud, cloud_of, etag, page_json, trajectory_of
 from service.rest.api_docs import STATIC_DIR
 from service.rest.context import Ctx, authorize
-from service.rest.responses import ERRORS
+from service.rest.problems import ERRORS
 
 router = APIRouter()
 

@@ -30,7 +30,6 @@ every unusable folder a ModelLoadError subclass; both are ValueErrors.
 from __future__ import annotations
 
 from service.runtime.config import RuntimeConfig
-from service.runtime.embedding import Embedding
 from service.runtime.errors import (
     InferenceError,
     InputDtypeError,
@@ -45,7 +44,7 @@ from service.runtime.errors import (
     NonFiniteInputError,
     RuntimeInputError,
 )
-from service.runtime.model_runtime import ModelRuntime
+from service.runtime.model_runtime import Embedding, ModelRuntime
 
 __all__ = [
     "Embedding",

@@ -6,7 +6,7 @@ import copy
 import dataclasses
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -18,7 +18,6 @@ from model.geometry.pyramid import Pyramid, TableWidths
 from model.localization import LocalizationConfig, LocalizationFormatError, read_localization
 from model.ranking import RankingConfig
 from service.runtime.config import RuntimeConfig
-from service.runtime.embedding import Embedding
 from service.runtime.errors import (
     InferenceError,
     InputShapeError,
@@ -46,6 +45,19 @@ def _static(spec: TensorSpec, axis: int, graph: Path) -> int:
     if isinstance(size, str):
         raise ModelFormatError(f"{graph}: {spec.name} axis {axis} must have a fixed size, it is {size!r}")
     return size
+
+
+class Embedding(NamedTuple):
+    """One frame's embedding (numpy, float32, C-contiguous, owned by the caller).
+
+    descriptor [D] (256): the L2-normalised global descriptor, for the nearest-neighbour search.
+    centres [M x C] (100 x centre_dim): the reranker's centre features, stored in the map.
+    centre_xyz [M x 3]: camera-frame position (metres) of each centre, for pose estimation.
+    """
+
+    descriptor: np.ndarray
+    centres: np.ndarray
+    centre_xyz: np.ndarray
 
 
 class ModelRuntime:
