@@ -46,7 +46,7 @@ from functools import lru_cache
 
 import cv2
 import numpy as np
-from scipy.special import ndtr
+from scipy.special import ndtr, ndtri
 
 
 @dataclass(frozen=True)
@@ -149,23 +149,29 @@ def noisy_depth_mm(
         )
     uniform = _window(pool.uniform, n, rng)
     cos0, cos1 = math.cos(math.radians(cfg.grazing_start)), math.cos(math.radians(cfg.grazing_end))
-    # A smooth draw: a grazing surface loses patches, not every other pixel.
-    grazing = _smooth_uniform(h, w, rng, pool, cfg).reshape(-1) < (
-        np.float32(cos0) - cos_incidence.reshape(-1)
-    ) * np.float32(1.0 / (cos0 - cos1))
+    # A smooth draw: a grazing surface loses patches, not every other pixel. Only pixels past
+    # grazing_start can lose depth, so the field becomes uniform (ndtr) there alone.
+    ramp = (np.float32(cos0) - cos_incidence.reshape(-1)) * np.float32(1.0 / (cos0 - cos1))
+    field = _smooth_normal(h, w, rng, pool, cfg.blob_scale).reshape(-1)
+    grazing = np.zeros(n, dtype=bool)
+    steep = np.flatnonzero(ramp > 0)
+    grazing[steep] = ndtr(field[steep]) < ramp[steep]
     invalid = (z < cfg.min_range) | (z > cfg.max_range) | grazing | (uniform > 1.0 - cfg.pixel_dropout)
     invalid = invalid.reshape(h, w)
     if cfg.edge_dropout > 0:
         invalid |= _projector_shadow(depth, cfg)
     _border(invalid, rng, cfg)
+    # A smooth normal field below the normal quantile of a rate is a smooth uniform field below the rate.
     if cfg.blob_dropout > 0:
-        invalid |= _smooth_uniform(h, w, rng, pool, cfg) < cfg.blob_dropout
+        invalid |= _smooth_normal(h, w, rng, pool, cfg.blob_scale) < ndtri(cfg.blob_dropout)
     if color is not None and (cfg.dark_dropout > 0 or cfg.bright_dropout > 0):
         planar = _planar(color)
         luminance = 0.299 * planar[0] + 0.587 * planar[1] + 0.114 * planar[2]
-        rate = np.where(luminance < cfg.dark_level, np.float32(cfg.dark_dropout), np.float32(0.0))
-        rate = np.maximum(rate, np.where(planar.max(axis=0) > cfg.bright_level, cfg.bright_dropout, 0.0))
-        invalid |= _smooth_uniform(h, w, rng, pool, cfg) < rate
+        below = np.full((h, w), -np.inf, dtype=np.float32)
+        below[luminance < cfg.dark_level] = ndtri(cfg.dark_dropout)
+        bright = planar.max(axis=0) > cfg.bright_level
+        below[bright] = np.maximum(below[bright], ndtri(cfg.bright_dropout))
+        invalid |= _smooth_normal(h, w, rng, pool, cfg.blob_scale) < below
     _punch_holes(invalid, rng, cfg)
     out = np.clip(np.rint(measured * np.float32(1000.0)), 0, 65534).astype(np.uint16).reshape(h, w)
     out[invalid] = 0
@@ -190,11 +196,9 @@ def _projector_shadow(depth: np.ndarray, cfg: DepthNoiseConfig) -> np.ndarray:
     shadow = np.zeros((h, w), dtype=bool)
     if not jump.any():
         return shadow
-    remaining = np.zeros(h, dtype=np.float32)
-    # Sweep right to left: a band started at an edge runs on over the next `width` pixels to its left.
-    for x in range(w - 2, -1, -1):
-        remaining = np.maximum(remaining - 1.0, width[:, x])
-        shadow[:, x] = remaining >= 0.5
+    # A band started at the edge between x and x+1 covers x, x-1, ...: pixel x-k when width > k + 1/2.
+    for k in range(max(0, int(math.floor(float(width.max()) - 0.5)) + 1)):
+        shadow[:, : w - 1 - k] |= width[:, k:] >= k + 0.5
     return shadow
 
 
@@ -209,13 +213,6 @@ def _border(invalid: np.ndarray, rng: np.random.Generator, cfg: DepthNoiseConfig
         invalid[:, w - right :] = True
     if bottom:
         invalid[h - bottom :] = True
-
-
-def _smooth_uniform(
-    h: int, w: int, rng: np.random.Generator, pool: NoisePool, cfg: DepthNoiseConfig
-) -> np.ndarray:
-    """[H x W] float32 values uniform on [0, 1] that vary smoothly over ~blob_scale pixels (at 320 wide)."""
-    return ndtr(_smooth_normal(h, w, rng, pool, cfg.blob_scale)).astype(np.float32)
 
 
 def _smooth_normal(h: int, w: int, rng: np.random.Generator, pool: NoisePool, scale: float) -> np.ndarray:
