@@ -297,7 +297,9 @@ class Trainer:
         started = time.perf_counter()
         usable = self._usable(stage)
         if isinstance(self.val, DenseValidation):
-            result = validate_dense(usable, self.val, rerank=stage != "global")
+            # Both orders are logged in every stage (the reranked one costs 20 CSCC scores per query), so
+            # the curve shows the reranker on the encoder as it moves; the stage's own order selects.
+            result = validate_dense(usable, self.val)
             metric = result["global"] if stage == "global" else result["rerank"]
         else:
             result = validate(usable, self.val, rerank=stage != "global")
