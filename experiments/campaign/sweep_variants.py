@@ -31,7 +31,6 @@ from pathlib import Path  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "bench"))
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
@@ -44,7 +43,6 @@ from model.geometry.preprocess import preprocess_frame  # noqa: E402
 from model.geometry.pyramid import PyramidConfig  # noqa: E402
 from model.variants import ModelConfig, get_variant  # noqa: E402
 from service.runtime import ModelRuntime, RuntimeConfig  # noqa: E402
-
 
 TUM_FR1 = Intrinsics(fx=517.3, fy=516.5, cx=318.6, cy=255.3)
 
