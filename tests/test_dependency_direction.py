@@ -172,6 +172,7 @@ def test_no_import_cycles(package: str) -> None:
     assert cycles(ROOT, package) == []
 
 
+@pytest.mark.slow
 def test_serving_path_and_geometry_never_load_torch_at_run_time() -> None:
     modules = [
         "service",

@@ -38,6 +38,7 @@ def test_console_script_lists_its_subcommands() -> None:
         assert name in out.stdout
 
 
+@pytest.mark.slow
 def test_demo_preprocessing_runs_from_the_cli() -> None:
     out = subprocess.run(
         [sys.executable, "-m", "service.cli.app", "preprocess", "--demo", "--json"],

@@ -82,6 +82,7 @@ def test_reader_threads_never_see_a_torn_version(store: MapStore) -> None:
     check_view(m.snapshot(), state_after(23))
 
 
+@pytest.mark.slow
 def test_reader_process_during_writes(store: MapStore) -> None:
     store.create_map("p", TINY)
     reader = subprocess.Popen(
@@ -102,6 +103,7 @@ def test_reader_process_during_writes(store: MapStore) -> None:
     assert int(n_reads) > 20 and int(n_versions) > 5, out
 
 
+@pytest.mark.slow
 def test_writer_processes_serialise_on_the_lock(store: MapStore) -> None:
     store.create_map("w", TINY)
     procs = [

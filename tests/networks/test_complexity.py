@@ -22,12 +22,14 @@ def paper_rows():  # noqa: ANN201
     return {row.name: row for row in encoder_table(PoCoEncoder(get_variant("paper").encoder))}
 
 
+@pytest.mark.slow
 def test_paper_parameters_per_stage(paper_rows) -> None:  # noqa: ANN001
     for name, expected in SPEC_PARAMS_M.items():
         assert paper_rows[name].params / 1e6 == pytest.approx(expected, rel=0.03, abs=0.002), name
     assert paper_rows["total"].params / 1e6 == pytest.approx(29.94, rel=0.002)
 
 
+@pytest.mark.slow
 def test_paper_macs_per_stage(paper_rows) -> None:  # noqa: ANN001
     for name, expected in SPEC_GMAC.items():
         assert paper_rows[name].macs_spec / 1e9 == pytest.approx(expected, rel=0.03), name
@@ -37,6 +39,7 @@ def test_paper_macs_per_stage(paper_rows) -> None:  # noqa: ANN001
     assert paper_rows["total"].macs_implemented < paper_rows["total"].macs_spec
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["test", "cpu"])
 def test_implemented_macs_equal_torch_flop_counter(name: str, batch2: dict[str, torch.Tensor]) -> None:
     encoder = PoCoEncoder(get_variant(name).encoder).eval()

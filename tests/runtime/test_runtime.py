@@ -119,6 +119,7 @@ def test_results_do_not_depend_on_threads(model_dir: Path, runtime: ModelRuntime
     np.testing.assert_allclose(two.embed(net).centres, runtime.embed(net).centres, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_serving_never_imports_torch(model_dir: Path) -> None:
     code = (
         "import sys\n"

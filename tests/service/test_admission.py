@@ -88,6 +88,7 @@ def _wait_idle(server: server_process.Server) -> None:
     raise AssertionError("the server did not become idle")
 
 
+@pytest.mark.slow
 def test_rest_refuses_work_past_the_queue_limit_and_healthz_answers(tight) -> None:
     _wait_idle(tight)
     # Clients made up front: making one costs the test process tens of ms of CPU (its TLS context).
@@ -119,6 +120,7 @@ def test_rest_ingest_past_the_server_deadline_is_504_and_stores_nothing(tight) -
     assert httpx.get(tight.rest_url + "/v1/maps/m/frames/late0", timeout=30).status_code == 404
 
 
+@pytest.mark.slow
 def test_queued_work_of_a_client_that_left_never_runs(writers) -> None:
     _wait_idle(writers)
     # Both worker threads busy for seconds: one ingest call of 6 frames of 4096^2 each (~0.5 s of work a
@@ -174,6 +176,7 @@ def _pb_frame(body: dict) -> pb.Frame:
     )
 
 
+@pytest.mark.slow
 def test_grpc_refuses_work_past_the_queue_limit_and_applies_the_server_deadline(tight) -> None:
     _wait_idle(tight)
     request = pb.LocalizeRequest(map_id="m", frame=_pb_frame(SLOW))

@@ -59,6 +59,7 @@ def test_ingest_7scenes_with_original_determinants(
     assert summary["stored"] == 3 and summary["rejected"] == []
 
 
+@pytest.mark.slow
 @pytest.mark.data
 def test_a_pose_beyond_the_tolerance_is_one_line(shared_data: Path, tmp_path: Path) -> None:
     data = _lounge_copy(shared_data, tmp_path / "lounge", 1.05, frames=1)
@@ -73,12 +74,14 @@ def test_a_pose_beyond_the_tolerance_is_one_line(shared_data: Path, tmp_path: Pa
     assert summary["ok"] is False and "determinant is 1.157" in summary["error"]
 
 
+@pytest.mark.slow
 def test_a_store_path_that_is_a_file_is_one_line(tmp_path: Path) -> None:
     not_a_folder = tmp_path / "file.txt"
     not_a_folder.write_text("x")
     _assert_one_line_error(_run("maps", "show", "m", "--store", str(not_a_folder)), 2, "file.txt")
 
 
+@pytest.mark.slow
 def test_serve_with_a_key_file_without_keys_refuses_to_start(tmp_path: Path) -> None:
     keys = tmp_path / "keys.txt"
     keys.write_text("# the keys go here\n\n   # none yet\n")

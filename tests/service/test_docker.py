@@ -82,6 +82,7 @@ def test_compose_mounts_a_volume_at_the_store() -> None:
     assert service["build"]["dockerfile"] == "docker/Dockerfile"
 
 
+@pytest.mark.slow
 def test_the_image_fails_closed_without_keys(tmp_path: Path) -> None:
     stage = _final_stage()
     cmd = json.loads(next(rest for word, rest in stage if word == "CMD"))

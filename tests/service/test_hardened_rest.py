@@ -45,6 +45,7 @@ def _auth(key: str) -> dict[str, str]:
     return {"Authorization": f"Bearer {key}"}
 
 
+@pytest.mark.slow
 def test_no_key_is_refused_before_the_body_is_parsed(keyed) -> None:
     flood = json.dumps({"frames": [0] * 300_000})
     for path in ("/v1/maps/office/frames", "/v1/maps/office/localize"):

@@ -35,6 +35,7 @@ def _four_decimal_pose(pose: np.ndarray) -> np.ndarray:
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.data
 def test_rest_ingest_of_tum_four_decimal_quaternions_stores_every_frame_projected(
     make_app, shared_data: Path

@@ -103,6 +103,7 @@ def test_concurrent_ingest_and_localize_in_one_process(recognizer: Recognizer) -
     assert recognizer.describe_map("m").frame_count == 3 + 6
 
 
+@pytest.mark.slow
 def test_a_fused_model_folder_ranks_by_the_fused_score(
     model_dir: Path, tmp_path: Path, tmp_path_factory: pytest.TempPathFactory
 ) -> None:

@@ -59,6 +59,7 @@ def _frame_digest(cfg: SyntheticConfig, index: int) -> str:
     return hashlib.sha256(frame.depth.tobytes() + frame.color.tobytes() + frame.pose.tobytes()).hexdigest()
 
 
+@pytest.mark.slow
 def test_frames_are_byte_identical_across_processes() -> None:
     code = (
         "from model.data.synthetic import SyntheticConfig, SyntheticSource; import hashlib\n"

@@ -105,6 +105,7 @@ def test_the_right_candidate_among_decoys_gives_the_ground_truth_pose(scene: dic
     assert result.agreeing >= 1
 
 
+@pytest.mark.slow
 @pytest.mark.data
 def test_only_decoys_give_no_pose_or_very_few_inliers(scene: dict) -> None:
     from model.localization import MIN_INLIERS_FLOOR

@@ -71,6 +71,7 @@ def _window(depth_m: np.ndarray, u: float, v: float, radius: int) -> np.ndarray:
 # --- real frames ---------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.data
 def test_real_frame_keypoints_reproject_to_their_pixels_and_sit_on_the_depth(
     teddy_frame: RGBDFrame, teddy_keypoints: FrameKeypoints

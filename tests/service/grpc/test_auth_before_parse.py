@@ -21,6 +21,7 @@ def _raw_unary(channel: grpc.Channel, method: str):
     return channel.unary_unary(SERVICE + method, request_serializer=None, response_deserializer=None)
 
 
+@pytest.mark.slow
 def test_unary_without_a_key_is_refused_before_parsing(grpc_server) -> None:
     with grpc.insecure_channel(grpc_server.grpc_url) as channel:
         for method in ("Localize", "CreateMap", "GetFrame"):

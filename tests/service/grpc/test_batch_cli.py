@@ -91,6 +91,7 @@ def test_a_bad_query_is_reported_on_its_line_and_exit_code_1(grpc_server, batch_
     assert "error" not in lines[0] and "error" not in lines[2]
 
 
+@pytest.mark.slow
 def test_unknown_map_exits_3_and_unreadable_input_exits_2(grpc_server, batch_map, tmp_path: Path) -> None:
     queries = tmp_path / "q.jsonl"
     queries.write_text(json.dumps(_frame_json("q", 0.0)) + "\n")
