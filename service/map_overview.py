@@ -19,6 +19,7 @@ import hashlib
 import logging
 import math
 import queue
+import re
 import threading
 import weakref
 from collections import OrderedDict
@@ -84,6 +85,18 @@ def _json(value: object) -> bytes:
     return pydantic_core.to_json(value, inf_nan_mode="null")
 
 
+# What JSON escapes in a string (ids hold no control characters, but a map may predate that check).
+_ESCAPED = re.compile(r'["\\\x00-\x1f]')
+
+
+def _strings_json(items: list[str]) -> list[bytes]:
+    """Each string as JSON, as `_json` writes it: quoted UTF-8, encoded one by one only where one
+    holds a character JSON escapes."""
+    if _ESCAPED.search("".join(items)):
+        return [_json(s) for s in items]
+    return [b'"' + s.encode() + b'"' for s in items]
+
+
 def _objects(items: list) -> np.ndarray:
     out = np.empty(len(items), dtype=object)
     out[:] = items
@@ -126,9 +139,9 @@ class _MapFrames:
                     "times": np.array([t or 0.0 for t in read_stamps], dtype=np.float64),
                     "missing": np.array([t is None for t in read_stamps], dtype=bool),
                     "stamps": _objects(list(read_stamps)),
-                    "id_json": _objects([_json(f) for f in new_ids]),
-                    # A list of lists of numbers splits into its rows at "],[" (no number holds a
-                    # bracket or a comma), and a list of numbers and nulls at ",".
+                    "id_json": _objects(_strings_json(new_ids)),
+                    # One encoding per column, split into its items: a list of lists of numbers at
+                    # "],[" and a list of numbers and nulls at "," (no number holds a bracket or a comma).
                     "pose_json": _objects(
                         [b"[" + row + b"]" for row in _json(flat.tolist())[2:-2].split(b"],[")]
                     ),

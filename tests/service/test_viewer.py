@@ -229,14 +229,16 @@ def test_the_cloud_reads_a_bounded_number_of_frames_spread_along_the_trajectory(
         assert len(cloud_of(view, 100).xyz) == 100
 
 
-def _record(i: int, rng: np.random.Generator, timestamp: float | None, x: float | None = None):
+def _record(
+    i: int, rng: np.random.Generator, timestamp: float | None, x: float | None = None, name: str = ""
+):
     from index import FrameRecord, Intrinsics
 
     descriptor = rng.standard_normal(8).astype(np.float32)
     points = rng.uniform(-2.0, 2.0, size=(40, 9)).astype(np.float16)
     points[:, 6:9] = rng.uniform(0.0, 1.0, size=(40, 3))
     return FrameRecord(
-        frame_id=f"f{i:03d}",
+        frame_id=name or f"f{i:03d}",
         pose=_pose(rng.uniform(-5, 5) if x is None else x, rng.uniform(-3, 3)),
         intrinsics=Intrinsics(500.0, 500.0, 320.0, 240.0, 640, 480),
         model_fingerprint="test",
@@ -254,6 +256,7 @@ def test_reads_kept_across_commits_equal_reads_of_a_fresh_copy(tmp_path: Path) -
     # same version (a new map, so nothing kept), and in the documented order.
     from index import MapConfig, MapStore
     from service.map_overview import MAX_CLOUD_FRAMES, cloud_of, page_json, trajectory_of
+    from service.rest.routes_viewer import TrajectoryPage
 
     config = MapConfig(model_fingerprint="test", descriptor_dim=8, num_centres=4, centre_dim=4, max_points=40)
     rng = np.random.default_rng(1)
@@ -262,7 +265,9 @@ def test_reads_kept_across_commits_equal_reads_of_a_fresh_copy(tmp_path: Path) -
     # Repeated and missing timestamps: the order falls back on the id, then puts untimed frames last.
     stamps = [float(rng.integers(0, 20)) if i % 7 else None for i in range(90)]
     with store.open_map("live") as m:
-        m.add_frames([_record(i, rng, stamps[i]) for i in range(70)])
+        # An id JSON must escape (quotes, a backslash) and one it must not (non-ASCII).
+        odd = [_record(90, rng, 3.0, name='say "hi" \\ there'), _record(91, rng, None, name="café/€")]
+        m.add_frames([_record(i, rng, stamps[i]) for i in range(70)] + odd)
         first = m.version
         commits = [
             lambda: m.add_frames([_record(i, rng, stamps[i]) for i in range(70, 90)]),
@@ -301,6 +306,22 @@ def test_reads_kept_across_commits_equal_reads_of_a_fresh_copy(tmp_path: Path) -
                 ),
             )
             trajectory = trajectory_of(live)
+            # The page is what the REST model writes for the same values, byte for byte.
+            assert (
+                page_json("live", trajectory, 0, 10_000)
+                == TrajectoryPage.model_construct(
+                    map_id="live",
+                    map_version=live.version,
+                    total=live.frame_count,
+                    offset=0,
+                    next_offset=None,
+                    frame_ids=list(trajectory.frame_ids),
+                    poses=trajectory.poses.tolist(),
+                    timestamps=list(trajectory.timestamps),
+                )
+                .model_dump_json()
+                .encode()
+            )
             assert list(trajectory.frame_ids) == [everything.frame_ids[i] for i in order]
             np.testing.assert_array_equal(trajectory.poses, everything.poses.reshape(-1, 16)[order])
             assert trajectory.timestamps == tuple(everything.timestamps[i] for i in order)
