@@ -92,9 +92,10 @@ _ESCAPED = re.compile(r'["\\\x00-\x1f]')
 def _strings_json(items: list[str]) -> list[bytes]:
     """Each string as JSON, as `_json` writes it: quoted UTF-8, encoded one by one only where one
     holds a character JSON escapes."""
-    if _ESCAPED.search("".join(items)):
+    if not items or _ESCAPED.search("".join(items)):
         return [_json(s) for s in items]
-    return [b'"' + s.encode() + b'"' for s in items]
+    # No string holds a NUL (a control character), so it separates them in one encode.
+    return ('"' + '"\x00"'.join(items) + '"').encode().split(b"\x00")
 
 
 def _objects(items: list) -> np.ndarray:
