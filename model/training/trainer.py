@@ -289,9 +289,12 @@ class Trainer:
         statistics once the encoder trains; the training model itself in the reranker stage."""
         return self.model if stage == "rerank" else self._precise(stage, self.state.epoch)
 
-    def _validate(self, stage: str) -> bool:
+    def _validate(self, stage: str, scheduled: bool = True) -> bool:
         """Validate, keep the stage's best checkpoint, count validations without improvement; True when
-        early stopping ends the stage (TrainConfig.patience)."""
+        early stopping ends the stage (TrainConfig.patience).
+
+        scheduled=False (the validation at a budget stop): logged for the curve only. It neither counts
+        toward patience nor replaces best.pt, so where a run was cut into segments changes nothing."""
         if self.val is None:
             return False
         started = time.perf_counter()
@@ -308,10 +311,9 @@ class Trainer:
             metric = result["global_r1"] if stage == "global" else result["rerank_r1"]
         keeps_global = stage == "global" and len(self.stages) > 1
         previous = self.state.best_global if keeps_global else self.state.best
-        if metric > previous + self.cfg.min_delta:
-            self.state.bad_validations = 0
-        else:
-            self.state.bad_validations += 1
+        if scheduled:
+            gained = metric > previous + self.cfg.min_delta
+            self.state.bad_validations = 0 if gained else self.state.bad_validations + 1
         self.log.write(
             "val",
             stage=stage,
@@ -322,9 +324,10 @@ class Trainer:
             metric=metric,
             best=max(metric, previous),
             bad_validations=self.state.bad_validations,
+            scheduled=scheduled,
             **result,
         )
-        if metric >= previous:
+        if scheduled and metric >= previous:
             if keeps_global:
                 self.state.best_global = metric
                 save_checkpoint(self.out / "best_global.pt", usable, self._meta({"val": result}))
@@ -333,7 +336,7 @@ class Trainer:
                 save_checkpoint(self.out / "best.pt", usable, self._meta({"val": result}))
         if isinstance(self.val, DenseValidation):
             plot_validation_curve(self.log, self.out / "val_curve.png")
-        return self._patience_spent()
+        return scheduled and self._patience_spent()
 
     def _patience_spent(self) -> bool:
         return self.cfg.patience > 0 and self.state.bad_validations >= self.cfg.patience
@@ -516,7 +519,7 @@ class Trainer:
                 self._next_stage()
                 continue
             if budget.over(self.state.total_step):
-                self._validate(stage)
+                self._validate(stage, scheduled=False)
                 self.save_last()
                 return True
             if budget.stage1_over(stage):
@@ -543,7 +546,7 @@ class Trainer:
                     bar.close()
                     if window:
                         self._log_window(stage, epoch, window, time.perf_counter() - window_start)
-                    self._validate(stage)
+                    self._validate(stage, scheduled=False)
                     self.save_last()
                     return True
                 if budget.stage1_over(stage):
