@@ -1,7 +1,10 @@
-"""A tiny synthetic dataset, built once per session with model.data.build (source synthetic)."""
+"""A tiny synthetic dataset, built once per session with model.data.build (source synthetic), and a
+4-frame hand-made RGB-D sequence for the dense validation protocol."""
 
 from __future__ import annotations
 
+import importlib.util
+import sys
 from pathlib import Path
 
 import pytest
@@ -26,3 +29,22 @@ def tiny_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
         )
     )
     return out
+
+
+def _build_kit():
+    """tests/build/conftest.py's ray-cast frames (a module of helpers, not fixtures of this folder)."""
+    path = Path(__file__).resolve().parents[1] / "build" / "conftest.py"
+    spec = importlib.util.spec_from_file_location("placerec_build_kit", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its dataclasses look their module up
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="session")
+def tiny_room(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 7-Scenes-layout folder of 4 frames: A (x=0), B (x=2), C (x=4) facing a wall 3 m ahead, D facing
+    away; coverage(C -> B) = 0.583, coverage(C -> A) = 0.167, 0 between D and the others."""
+    kit = _build_kit()
+    return kit.write_sevenscenes(tmp_path_factory.mktemp("room") / "room", kit.tiny_scene_frames())
