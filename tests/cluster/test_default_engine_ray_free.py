@@ -9,6 +9,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[2]
 LAZY_CALLERS = {"service/cli/serve_cmd.py", "service/cli/batch_cmd.py"}
 
@@ -49,6 +51,7 @@ def test_only_the_cluster_package_imports_ray_and_the_commands_import_it_lazily(
     assert wrong == []
 
 
+@pytest.mark.slow
 def test_the_plain_serving_path_loads_no_ray() -> None:
     code = (
         "import sys\n"

@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pytest
 from PIL import Image
 from typer.testing import CliRunner
 
@@ -125,6 +126,7 @@ def _write_sevenscenes(root: Path, frames: int = 4) -> Path:
     return root
 
 
+@pytest.mark.slow
 def test_cli_writes_the_report_and_small_pngs(tmp_path: Path) -> None:
     from service.cli.app import app
 

@@ -396,6 +396,7 @@ np.savez(sys.argv[3], **out)
 SERVED_MODEL = shipped_model_dir()  # the model the service runs by default
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(
     not (SERVED_MODEL / "encoder.onnx").exists(),
     reason="the shipped model (model/weights/cpu) is not present",

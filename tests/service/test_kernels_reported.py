@@ -11,6 +11,7 @@ import subprocess
 from pathlib import Path
 
 import httpx
+import pytest
 import server_process
 from server_process import placerec_cli, quiet_env
 
@@ -51,6 +52,7 @@ def test_readyz_reports_the_kernels_of_the_process(client) -> None:
     assert ready["compiled_kernels"] == kernels_in_use()
 
 
+@pytest.mark.slow
 def test_a_server_without_kernels_says_so_in_readyz_and_its_log(model_dir: Path, tmp_path: Path) -> None:
     log = tmp_path / "serve.log"
     server = server_process.start(

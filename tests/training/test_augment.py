@@ -135,6 +135,7 @@ def test_min_keep_bounds_the_overlap_a_positive_can_lose() -> None:
         assert augment_frame(points, harsh, np.random.default_rng(seed)).kept >= 0.6
 
 
+@pytest.mark.slow
 def test_collate_augmented_mixes_cached_and_rederived_tables(tiny_dataset: Path, tmp_path: Path) -> None:
     from model.data.build.config import SPLITS
     from model.training.frame_table import DatasetSelection, FrameTable

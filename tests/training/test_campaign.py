@@ -31,6 +31,9 @@ from model.training.validation import DenseScene, DenseSplit, DenseValidation
 from model.variants import get_variant
 from service.cli.app import app
 
+# Each trains a tiny model for a few epochs (15-40 s of a quiet 2-core host).
+pytestmark = pytest.mark.slow
+
 VARIANT = get_variant("test")
 TINY_SPLIT = DenseSplit(map_fraction=0.5, map_every=1, query_every=1)
 

@@ -33,6 +33,7 @@ def test_unary_without_a_key_is_refused_before_parsing(grpc_server) -> None:
         assert info.value.code() == grpc.StatusCode.UNAUTHENTICATED
 
 
+@pytest.mark.slow
 def test_streams_without_a_key_are_refused_before_the_first_message(grpc_server) -> None:
     with grpc.insecure_channel(grpc_server.grpc_url) as channel:
         ingest = channel.stream_unary(
@@ -49,6 +50,7 @@ def test_streams_without_a_key_are_refused_before_the_first_message(grpc_server)
         assert info.value.code() == grpc.StatusCode.UNAUTHENTICATED
 
 
+@pytest.mark.slow
 def test_with_a_key_the_message_is_parsed(grpc_server) -> None:
     with grpc.insecure_channel(grpc_server.grpc_url) as channel:
         with pytest.raises(grpc.RpcError) as info:
@@ -58,6 +60,7 @@ def test_with_a_key_the_message_is_parsed(grpc_server) -> None:
         assert info.value.code() != grpc.StatusCode.UNAUTHENTICATED
 
 
+@pytest.mark.slow
 def test_ingest_reports_the_pose_correction(admin) -> None:
     admin.stub.CreateMap(pb.CreateMapRequest(map_id="near-rigid"), metadata=admin.metadata, timeout=30)
     frame = corner_frame("scaled")

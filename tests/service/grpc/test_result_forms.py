@@ -13,6 +13,7 @@ import subprocess
 from pathlib import Path
 
 import httpx
+import pytest
 from google.protobuf import json_format
 from grpc_harness import ADMIN, corner_depth_png, corner_frame, intrinsics_for, placerec_cli, quiet_env
 
@@ -43,6 +44,7 @@ def _without_timings(body: dict) -> dict:
     return {**body, "timing_ms": sorted(body["timing_ms"])}
 
 
+@pytest.mark.slow
 def test_rest_grpc_and_batch_cli_answer_the_same_fields(grpc_server, tmp_path: Path) -> None:
     with connect(grpc_server.grpc_url, ADMIN) as client:
         client.stub.CreateMap(pb.CreateMapRequest(map_id="forms"), metadata=client.metadata, timeout=30)
