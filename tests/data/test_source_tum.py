@@ -80,6 +80,7 @@ def test_real_sequence_counts(shared_data: Path, name: str) -> None:
     assert len(set(source.frame_ids)) == len(source)
 
 
+@pytest.mark.slow
 @pytest.mark.data
 def test_fr1_rpy_drops_exactly_the_frames_the_rule_says(shared_data: Path) -> None:
     source = TUMSource(shared_data / "tum" / "rgbd_dataset_freiburg1_rpy")

@@ -140,6 +140,7 @@ def test_flipped_byte_in_transaction_files_fails_deep_verify(corpus: dict) -> No
     m.verify()
 
 
+@pytest.mark.slow
 def test_flipped_byte_in_index_cache_is_reported_and_rebuilt(corpus: dict) -> None:
     assert corpus["cache"]
 

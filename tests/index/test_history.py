@@ -82,6 +82,7 @@ def test_the_manifest_records_only_the_files_of_kept_versions(tmp_path: Path) ->
         m.at_version(info.version).search(make_record("f0").descriptor, 1)
 
 
+@pytest.mark.slow
 def test_tagged_versions_are_kept(tmp_path: Path) -> None:
     store = _store(tmp_path / "store")
     m, state = _filled(store)
@@ -96,6 +97,7 @@ def test_tagged_versions_are_kept(tmp_path: Path) -> None:
     check_view(m.snapshot(), tagged_state)
 
 
+@pytest.mark.slow
 def test_a_view_held_in_this_process_keeps_its_version(tmp_path: Path) -> None:
     store = _store(tmp_path / "store")
     m, state = _filled(store)
@@ -113,6 +115,7 @@ def test_a_view_held_in_this_process_keeps_its_version(tmp_path: Path) -> None:
     check_view(m.snapshot(), state)
 
 
+@pytest.mark.slow
 def test_a_reader_elsewhere_gets_right_answers_or_version_gone_while_compaction_runs(tmp_path: Path) -> None:
     """Another `Map` of the same store (as another process would: no shared pins) reads a version
     the writer compacts away, concurrently: every answer is the old version's exact content or

@@ -110,6 +110,7 @@ def test_rest_refuses_work_past_the_queue_limit_and_healthz_answers(tight) -> No
     assert "limit" in refused.json()["detail"]
 
 
+@pytest.mark.slow
 def test_rest_ingest_past_the_server_deadline_is_504_and_stores_nothing(tight) -> None:
     _wait_idle(tight)
     frames = _flat_frames(8, 2048, "late")  # seconds of work, far past the 0.5 s deadline

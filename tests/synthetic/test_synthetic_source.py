@@ -43,6 +43,7 @@ def test_frames_look_like_a_dataset_reader(small_source: SyntheticSource) -> Non
     assert (frame.depth > 0).mean() > 0.5 and frame.color.std() > 5  # it sees a textured room
 
 
+@pytest.mark.slow
 def test_same_config_gives_identical_frames_and_another_seed_other_frames() -> None:
     a, b = SyntheticSource(TINY), SyntheticSource(TINY)
     other = SyntheticSource(SyntheticConfig(scene_index=2, seed=6, width=64, height=48, frames=20))

@@ -49,6 +49,7 @@ def _lines(path: Path) -> list[dict]:
     return [json.loads(line) for line in path.read_text().splitlines()]
 
 
+@pytest.mark.slow
 def test_batch_of_a_frame_file_writes_results_in_input_order(grpc_server, batch_map, tmp_path: Path) -> None:
     queries = tmp_path / "queries.jsonl"
     frames = [_frame_json(f"q{i}", 0.05 * i) for i in range(5)]
@@ -70,6 +71,7 @@ def test_batch_of_a_frame_file_writes_results_in_input_order(grpc_server, batch_
         assert "total" in line["timing_ms"]
 
 
+@pytest.mark.slow
 def test_a_bad_query_is_reported_on_its_line_and_exit_code_1(grpc_server, batch_map, tmp_path: Path) -> None:
     folder = tmp_path / "queries"
     folder.mkdir()

@@ -324,6 +324,7 @@ def _answered_localizes(rest_url: str) -> float:
     )
 
 
+@pytest.mark.slow
 def test_a_query_past_its_deadline_stops_between_stages(grpc_server, admin, errors_map) -> None:
     import time
 
