@@ -5,7 +5,9 @@ Puts this folder on sys.path for the helper modules (`wire_frames`, `server_proc
 
 from __future__ import annotations
 
+import hashlib
 import os
+import shutil
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -20,9 +22,29 @@ if str(HERE) not in sys.path:
 from server_process import placerec_cli, quiet_env  # noqa: E402
 
 
+def _export_key() -> str:
+    """What the exported test model depends on: the model and export code, torch and onnx versions."""
+    from importlib.metadata import version
+
+    root = HERE.parents[1]
+    digest = hashlib.sha256()
+    for name in ("torch", "onnx", "onnxruntime"):
+        digest.update(f"{name}={version(name)};".encode())
+    for path in sorted([*(root / "model").rglob("*.py"), *(root / "service" / "cli").glob("export*.py")]):
+        digest.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes())
+    return digest.hexdigest()[:24]
+
+
 @pytest.fixture(scope="session")
 def model_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """An exported `test` variant (random weights, seed 0), made with `placerec export`."""
+    """An exported `test` variant (random weights, seed 0), made with `placerec export`.
+
+    Kept under .pytest_cache keyed by the code it depends on, so reruns of the suite (and the second
+    xdist worker) skip the ~15 s export; a clean clone (CI) always exports afresh.
+    """
+    cached = HERE.parents[1] / ".pytest_cache" / "placerec-test-model" / _export_key()
+    if (cached / "encoder.onnx.json").is_file() and (cached / "reranker.onnx.json").is_file():
+        return cached
     out = tmp_path_factory.mktemp("service-model") / "model"
     subprocess.run(
         [*placerec_cli(), "export", "--variant", "test", "--random-init", "--seed", "0", "--out", str(out)],
@@ -31,6 +53,13 @@ def model_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
         env=quiet_env(),
         timeout=300,
     )
+    cached.parent.mkdir(parents=True, exist_ok=True)
+    staged = cached.parent / f".{cached.name}.{os.getpid()}"
+    shutil.copytree(out, staged)
+    try:
+        staged.rename(cached)  # atomic; another worker that got there first keeps its identical copy
+    except OSError:
+        shutil.rmtree(staged, ignore_errors=True)
     return out
 
 
