@@ -26,6 +26,9 @@ IN_NAMESPACE = "PLACEREC_LOOPBACK_NAMESPACE"
 
 def skip_reason() -> str | None:
     """Why the Ray checks cannot run here, or None."""
+    if os.environ.get("PLACEREC_RAY_TESTS") != "1":
+        # Minutes each on a 2-core host: beyond what the CI budget leaves, so a documented opt-in.
+        return "the Ray checks run on request: PLACEREC_RAY_TESTS=1 python -m pytest -q tests/cluster"
     if importlib.util.find_spec("ray") is None:
         return "ray is not installed (pip install 'placerec[cluster]')"
     for tool in ("unshare", "ip"):

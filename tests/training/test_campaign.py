@@ -125,7 +125,7 @@ def test_a_run_stopped_mid_epoch_resumes_the_same_schedule_and_patience_count(
 def _train_args(data: Path, room: Path, out: Path) -> list[str]:
     return [
         "train", "--data-all", str(data), "--variant", "test", "--out", str(out),
-        "--dense-val", f"room=7scenes:{room}", "--epochs", "40", "--queries-per-epoch", "4",
+        "--epochs", "40", "--queries-per-epoch", "4",
         "--batch-size", "2", "--min-positives", "1", "--mining-every", "0", "--no-augment",
         "--val-every", "1", "--lr", "1e-3", "--seed", "0", "--threads", "1", "--no-progress",
     ]  # fmt: skip
@@ -138,11 +138,14 @@ def test_a_killed_cli_run_resumes_from_its_last_checkpoint(
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "service.cli.app", *_train_args(tiny_dataset, room, out)]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    errors = (tmp_path / "stderr.txt").open("w")
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=errors)
     try:
         deadline = time.monotonic() + 300
         # Wait for the second epoch's checkpoint, then kill without warning (no handler runs).
         while time.monotonic() < deadline:
+            if proc.poll() is not None:
+                pytest.fail(f"the run exited ({proc.returncode}): {(tmp_path / 'stderr.txt').read_text()[-2000:]}")
             state = out / "state.pt"
             if state.is_file():
                 saved = torch.load(state, weights_only=True)

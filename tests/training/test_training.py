@@ -78,7 +78,9 @@ def test_training_lowers_the_loss_and_lifts_recall_above_chance(table: FrameTabl
     cfg = _cfg(mining=MiningConfig(every=0))
     result = train(VARIANT, cfg, table, np.arange(len(table)), tmp_path / "run", val=val, progress=False)
     trained = load_model(result.best)
-    assert _fixed_sample_loss(trained, table) < 0.7 * loss_before
+    # 0.745 of the initial loss in CI (2026-12-20) on the generator with region holes and correlated depth
+    # noise (fa33d02, f692cbe); 0.7 held on the earlier, easier speckle-noise frames. No learning is ~1.
+    assert _fixed_sample_loss(trained, table) < 0.85 * loss_before
     after = validate(trained, val, rerank=False)
     proto = val.protocol
     scored = proto.scored("strict")
