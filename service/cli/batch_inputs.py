@@ -205,19 +205,19 @@ def from_source(
     if limit is not None:
         indices = indices[: max(0, limit)]
 
-    def frames() -> Iterator[QueryFrame]:
-        for index in indices:
-            rgbd = source[index]
-            k = rgbd.intrinsics
-            frame = FrameInput(
-                frame_id=rgbd.frame_id,
-                color=None if rgbd.color is None else encode_color_jpeg(rgbd.color),
-                depth=encode_depth_png(rgbd.depth),
-                depth_scale=float(rgbd.depth_scale),
-                intrinsics=(k.fx, k.fy, k.cx, k.cy),
-                timestamp=rgbd.timestamp,
-            )
-            pose = None if rgbd.pose is None else tuple(float(v) for v in np.asarray(rgbd.pose).reshape(16))
-            yield QueryFrame(frame, pose)
+    return QueryInput(len(indices), (query_frame(source[index]) for index in indices))
 
-    return QueryInput(len(indices), frames())
+
+def query_frame(rgbd) -> QueryFrame:  # noqa: ANN001 - an RGBDFrame of a dataset reader
+    """A dataset frame encoded for the wire (JPEG colour, PNG depth) with its known pose."""
+    k = rgbd.intrinsics
+    frame = FrameInput(
+        frame_id=rgbd.frame_id,
+        color=None if rgbd.color is None else encode_color_jpeg(rgbd.color),
+        depth=encode_depth_png(rgbd.depth),
+        depth_scale=float(rgbd.depth_scale),
+        intrinsics=(k.fx, k.fy, k.cx, k.cy),
+        timestamp=rgbd.timestamp,
+    )
+    pose = None if rgbd.pose is None else tuple(float(v) for v in np.asarray(rgbd.pose).reshape(16))
+    return QueryFrame(frame, pose)

@@ -128,22 +128,10 @@ def _dataset(name: str, path: str):  # -> model.data.sources reader
 
 
 def _dataset_query(source, index: int):  # -> QueryFrame
-    """Frame `index` of an open reader, encoded as `batch_inputs.from_source` encodes it for the wire."""
-    from service.cli.batch_inputs import QueryFrame, encode_color_jpeg, encode_depth_png
-    from service.frames import FrameInput
+    """Frame `index` of an open reader, encoded as the single-process batch encodes it."""
+    from service.cli.batch_inputs import query_frame
 
-    rgbd = source[index]
-    k = rgbd.intrinsics
-    frame = FrameInput(
-        frame_id=rgbd.frame_id,
-        color=None if rgbd.color is None else encode_color_jpeg(rgbd.color),
-        depth=encode_depth_png(rgbd.depth),
-        depth_scale=float(rgbd.depth_scale),
-        intrinsics=(k.fx, k.fy, k.cx, k.cy),
-        timestamp=rgbd.timestamp,
-    )
-    pose = None if rgbd.pose is None else tuple(float(v) for v in np.asarray(rgbd.pose).reshape(16))
-    return QueryFrame(frame, pose)
+    return query_frame(source[index])
 
 
 def read_queries(batch: dict[str, np.ndarray], job: BatchJob) -> dict[str, list]:
