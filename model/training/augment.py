@@ -31,7 +31,7 @@ Two kinds, by what they do to the cached FPS pyramid (model/training/pyramid_cac
   distinct points (with repeats) than a real frame of that view would give; 35-60 ms of CPU per frame
   (experiments/data_realism/README.md has the measured cost).
 
-The trainer calls ``augment_frame`` per frame and ``collate_augmented`` for the batch (see their docstrings).
+The trainer's batches come from ``augmented_batch`` (``augment_frame`` per frame, then ``collate_augmented``).
 """
 
 from __future__ import annotations
@@ -105,6 +105,24 @@ class AugmentConfig:
             or self.depth_noise > 0
         )
         return self.enabled and self.point_set_share > 0 and changes
+
+
+# The rigid + colour fields (pyramid-preserving); every other field of AugmentConfig changes the point set
+# or bounds how (what `placerec train --real-augment` sets and a resumed run keeps).
+LIGHT_FIELDS = ("enabled", "max_yaw_deg", "max_roll_deg", "brightness", "channel_gain")
+
+# The values experiments/data_realism/README.md suggests for real frames (`placerec train --real-augment`).
+REAL_FRAMES = AugmentConfig(
+    view_shift_m=0.15,
+    view_turn_deg=8.0,
+    crop=0.5,
+    holes=2.0,
+    point_dropout=0.1,
+    depth_noise=0.5,
+    saturation=0.2,
+    contrast=0.2,
+    point_set_share=0.3,
+)
 
 
 def safe_coverage(min_keep: float, positive_threshold: float = 0.2) -> float:
@@ -280,3 +298,17 @@ def collate_augmented(
             for key, value in a.tables.items():
                 batch[key][i] = value
     return batch
+
+
+def augmented_batch(
+    table: FrameTable,
+    frames: Sequence[int],
+    cfg: AugmentConfig,
+    rng: np.random.Generator,
+    preprocess: PreprocessConfig,
+) -> dict[str, np.ndarray]:
+    """The training batch of ``frames`` (numpy, keys of model.batch): each frame through augment_frame
+    in order, with the model's PreprocessConfig. Without point-set changes in cfg it is, draw for draw,
+    ``table.batch(frames, [augment_points(table.network_points(f), cfg, rng) for f in frames])``."""
+    augmented = [augment_frame(table.network_points(f), cfg, rng, preprocess) for f in frames]
+    return collate_augmented(table, frames, augmented)

@@ -43,7 +43,7 @@ from tqdm import tqdm
 from model.checkpoint import read_checkpoint, save_checkpoint
 from model.config_json import config_to_dict
 from model.cscpr import CSCPRModel
-from model.training.augment import augment_points
+from model.training.augment import augmented_batch
 from model.training.batch_norm import batch_norms, recalibrated
 from model.training.config import TrainConfig
 from model.training.embedding import embed_frames
@@ -365,8 +365,8 @@ class Trainer:
         p = cfg.sampling.positives
         samples = [self.sampler.sample(int(q), rng) for q in queries]
         frames = [f for s in samples for f in s.frames]
-        points = [augment_points(self.table.network_points(f), cfg.augment, rng) for f in frames]
-        batch = {k: torch.from_numpy(v) for k, v in self.table.batch(frames, points).items()}
+        arrays = augmented_batch(self.table, frames, cfg.augment, rng, self.model.cfg.preprocess)
+        batch = {k: torch.from_numpy(v) for k, v in arrays.items()}
         b, per = len(samples), 1 + 2 * p
         if cfg.freeze_batchnorm:
             for layer in batch_norms(self.model):  # fixed affine maps (see TrainConfig.freeze_batchnorm)

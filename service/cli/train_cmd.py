@@ -9,9 +9,12 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
+
+if TYPE_CHECKING:
+    from model.training.augment import AugmentConfig
 
 
 def _fail(error: Exception) -> typer.Exit:
@@ -28,6 +31,36 @@ def _dense_spec(value: str) -> tuple[str, str, Path]:
             f"--dense-val takes NAME=SOURCE:PATH (e.g. rpy=tum:../shared/data/tum/...), got {value!r}"
         )
     return name.strip(), kind.strip(), Path(path)
+
+
+def _augment_config(
+    enabled: bool, real: bool | None, share: float | None, resumed: Path | None
+) -> AugmentConfig:
+    """The run's AugmentConfig: the rigid + colour path as --augment says; the point-set fields from
+    --real-augment / --point-set-share, else from the resumed run's train_config.json (so a resumed run
+    keeps them), else off."""
+    from dataclasses import fields, replace
+
+    from model.config_json import config_from_dict
+    from model.training.augment import LIGHT_FIELDS, REAL_FRAMES, AugmentConfig
+
+    base = AugmentConfig()
+    recorded = resumed / "train_config.json" if resumed is not None else None
+    if real:
+        base = REAL_FRAMES
+    elif real is None and recorded is not None and recorded.is_file():
+        stored = json.loads(recorded.read_text())["train"].get("augment")
+        if stored is not None:
+            base = config_from_dict(AugmentConfig, stored, f"{recorded}: train.augment")
+    point_set = {f.name: getattr(base, f.name) for f in fields(AugmentConfig) if f.name not in LIGHT_FIELDS}
+    if share is not None:
+        point_set["point_set_share"] = share
+    cfg = replace(AugmentConfig(enabled=enabled), **point_set)
+    if share is not None and not replace(cfg, enabled=True).changes_point_set:
+        raise ValueError(
+            "--point-set-share needs point-set augmentation (--real-augment, or a resumed run with it)"
+        )
+    return cfg
 
 
 def train_curve(
@@ -110,6 +143,23 @@ def train(
         str, typer.Option(help="bce (paper), softmax_ce (authors' code) or listwise (softmax over logits).")
     ] = "bce",
     augment: Annotated[bool, typer.Option(help="Rotation and colour augmentation.")] = True,
+    real_augment: Annotated[
+        bool | None,
+        typer.Option(
+            "--real-augment/--no-real-augment",
+            help="Point-set augmentation of real frames (viewpoint, crop, dropout, depth noise, colour; "
+            "experiments/data_realism's values). Default: off, or what a --resume'd run recorded.",
+        ),
+    ] = None,
+    point_set_share: Annotated[
+        float | None,
+        typer.Option(
+            min=0.0,
+            max=1.0,
+            help="Share of frames given the point-set augmentation (default 0.3 with --real-augment, or "
+            "what a --resume'd run recorded).",
+        ),
+    ] = None,
     val_every: Annotated[int, typer.Option(min=0, help="Epochs between validation recalls.")] = 1,
     dense_val: Annotated[
         list[str] | None,
@@ -143,7 +193,6 @@ def train(
     import numpy as np
 
     from model.data.build.config import SPLITS
-    from model.training.augment import AugmentConfig
     from model.training.config import RerankStageConfig, TrainConfig
     from model.training.frame_table import DatasetError, DatasetSelection, FrameTable
     from model.training.losses import RERANK_LOSSES
@@ -172,7 +221,7 @@ def train(
             min_delta=min_delta,
             sampling=SamplingConfig(min_positives=min_positives, queries_per_epoch=queries_per_epoch),
             mining=MiningConfig(every=mining_every, start=mining_start, max_frames=mining_frames),
-            augment=AugmentConfig(enabled=augment),
+            augment=_augment_config(augment, real_augment, point_set_share, out if resume else None),
             stage2=RerankStageConfig(
                 epochs=rerank_epochs,
                 batch_size=rerank_batch_size,

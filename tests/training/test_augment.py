@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -10,9 +11,11 @@ import pytest
 from model.geometry.preprocess import PreprocessConfig
 from model.geometry.pyramid import build_pyramid
 from model.training.augment import (
+    REAL_FRAMES,
     AugmentConfig,
     augment_frame,
     augment_points,
+    augmented_batch,
     collate_augmented,
     safe_coverage,
 )
@@ -153,3 +156,50 @@ def test_collate_augmented_mixes_cached_and_rederived_tables(tiny_dataset: Path,
         np.testing.assert_array_equal(batch[key][0], cached[key][0])
         np.testing.assert_array_equal(batch[key][1], heavy.tables[key])
     assert not np.array_equal(batch["edges_0"][1], cached["edges_0"][1])
+
+
+def _tiny_table(tiny_dataset: Path, cache: Path, pre: PreprocessConfig):  # -> FrameTable
+    from model.data.build.config import SPLITS
+    from model.training.frame_table import DatasetSelection, FrameTable
+
+    return FrameTable.load([DatasetSelection(tiny_dataset, SPLITS)], pre.pyramid, cache, log=False)
+
+
+def test_the_default_training_batch_is_the_light_path_draw_for_draw(
+    tiny_dataset: Path, tmp_path: Path
+) -> None:
+    pre = PreprocessConfig()
+    table = _tiny_table(tiny_dataset, tmp_path, pre)
+    frames = [0, 3, 7, 11, 20, 41, 59]
+    cfg = AugmentConfig()
+    rng_a, rng_b = np.random.default_rng(9), np.random.default_rng(9)
+    batch = augmented_batch(table, frames, cfg, rng_a, pre)
+    before = table.batch(frames, [augment_points(table.network_points(f), cfg, rng_b) for f in frames])
+    assert batch.keys() == before.keys()
+    for key in batch:
+        np.testing.assert_array_equal(batch[key], before[key], err_msg=key)
+    # The same number of draws: the generator is left where the old path left it.
+    assert rng_a.random() == rng_b.random()
+
+
+def test_the_real_frame_preset_changes_the_training_batch(tiny_dataset: Path, tmp_path: Path) -> None:
+    pre = PreprocessConfig()
+    table = _tiny_table(tiny_dataset, tmp_path, pre)
+    frames = list(range(0, 60, 3))
+    light = augmented_batch(table, frames, AugmentConfig(), np.random.default_rng(2), pre)
+    real = augmented_batch(table, frames, REAL_FRAMES, np.random.default_rng(2), pre)
+    cached = table.batch(frames)
+    assert {k: v.shape for k, v in real.items()} == {k: v.shape for k, v in light.items()}
+    rederived = [
+        i for i in range(len(frames)) if not np.array_equal(real["edges_0"][i], cached["edges_0"][i])
+    ]
+    # point_set_share 0.3 of 20 frames: some, not all, get a new point set and their own pyramid.
+    assert 0 < len(rederived) < len(frames), rederived
+    for i in rederived:
+        assert not np.array_equal(real["points"][i], light["points"][i])
+        assert set(np.unique(real["idx_1"][i])) <= set(range(pre.num_points))
+    every = augmented_batch(
+        table, frames[:4], replace(REAL_FRAMES, point_set_share=1.0), np.random.default_rng(2), pre
+    )
+    for i in range(4):
+        assert not np.array_equal(every["edges_0"][i], cached["edges_0"][i])
