@@ -33,6 +33,8 @@ def poses_at(view: MapView, positions: np.ndarray) -> tuple[np.ndarray, tuple[fl
     positions = np.asarray(positions, dtype=np.int64)
     if len(positions) > _SCAN_FRACTION * max(view.frame_count, 1):
         every = view.all_poses()
+        if np.array_equal(positions, np.arange(view.frame_count)):  # every row (a map just opened)
+            return every.poses, every.timestamps
         return every.poses[positions], tuple(every.timestamps[i] for i in positions.tolist())
     view._guard()
     if len(positions) == 0:

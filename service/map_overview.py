@@ -53,7 +53,8 @@ class Trajectory:
     """Every frame of one version, ordered by timestamp (frames without one last, by id).
 
     poses [N x 16] float64, row-major 4x4 camera->map, metres, OpenCV camera axes; keys [N] int64 the
-    records' keys. The `*_json` arrays [N] (object) hold each frame's id, pose and timestamp as JSON.
+    records' keys. The `*_json` arrays [N] (object) hold each frame's id, pose (its 16 numbers, without
+    the brackets) and timestamp as JSON.
     """
 
     version: int
@@ -68,12 +69,17 @@ class Trajectory:
 
 @dataclass(frozen=True, eq=False)
 class MapCloud:
-    """Points of the map in map coordinates: xyz [M x 3] float32 metres, rgb [M x 3] uint8."""
+    """Points of the map in map coordinates: xyz [M x 3] float32 metres, rgb [M x 3] uint8; `sampled`:
+    the ids of the frames they were taken from, in trajectory order."""
 
     version: int
     xyz: np.ndarray
     rgb: np.ndarray
-    frames_sampled: int
+    sampled: tuple[str, ...]
+
+    @property
+    def frames_sampled(self) -> int:
+        return len(self.sampled)
 
     def to_bytes(self) -> bytes:
         """The wire form: xyz as little-endian float32 [M x 3], then rgb uint8 [M x 3] (15 bytes a point)."""
@@ -96,6 +102,18 @@ def _strings_json(items: list[str]) -> list[bytes]:
         return [_json(s) for s in items]
     # No string holds a NUL (a control character), so it separates them in one encode.
     return ('"' + '"\x00"'.join(items) + '"').encode().split(b"\x00")
+
+
+def _rows_json(rows: np.ndarray) -> list[bytes]:
+    """Each row of `rows` [K x C] (K >= 1) as its C numbers in JSON joined by commas, without brackets
+    (as `_json` writes each number). One encoding of the flat list, cut at every C-th comma: a list per
+    row would be 10k small containers for a 10k-frame map, whose allocation sets off the cyclic GC's
+    scans of the server's whole heap (measured: they cost more than writing the numbers)."""
+    text = _json(rows.ravel().tolist())
+    cuts = np.flatnonzero(np.frombuffer(text, dtype=np.uint8) == ord(","))[rows.shape[1] - 1 :: rows.shape[1]]
+    starts = [1, *(cuts + 1).tolist()]
+    ends = [*cuts.tolist(), len(text) - 1]
+    return [text[a:b] for a, b in zip(starts, ends, strict=True)]
 
 
 def _objects(items: list) -> np.ndarray:
@@ -141,11 +159,8 @@ class _MapFrames:
                     "missing": np.array([t is None for t in read_stamps], dtype=bool),
                     "stamps": _objects(list(read_stamps)),
                     "id_json": _objects(_strings_json(new_ids)),
-                    # One encoding per column, split into its items: a list of lists of numbers at
-                    # "],[" and a list of numbers and nulls at "," (no number holds a bracket or a comma).
-                    "pose_json": _objects(
-                        [b"[" + row + b"]" for row in _json(flat.tolist())[2:-2].split(b"],[")]
-                    ),
+                    # One encoding per column, split into its items (no number holds a comma).
+                    "pose_json": _objects(_rows_json(flat)),
                     "stamp_json": _objects(_json(list(read_stamps))[1:-1].split(b",")),
                 }
             )
@@ -242,9 +257,9 @@ def page_json(map_id: str, trajectory: Trajectory, offset: int, limit: int) -> b
             head[:-1],
             b',"frame_ids":[',
             b",".join(trajectory.id_json[offset:end].tolist()),
-            b'],"poses":[',
-            b",".join(trajectory.pose_json[offset:end].tolist()),
-            b'],"timestamps":[',
+            b'],"poses":[[' if end > offset else b'],"poses":[',
+            b"],[".join(trajectory.pose_json[offset:end].tolist()),
+            b']],"timestamps":[' if end > offset else b'],"timestamps":[',
             b",".join(trajectory.stamp_json[offset:end].tolist()),
             b"]}",
         )
@@ -266,11 +281,42 @@ def _sample(pose: np.ndarray, points: np.ndarray, share: int) -> tuple[np.ndarra
     return xyz, np.clip(sample[:, 6:9] * 255.0 + 0.5, 0, 255).astype(np.uint8)
 
 
+def _rank(keys: np.ndarray) -> np.ndarray:
+    """A fixed pseudo-random rank [N] uint64 of each record key (the splitmix64 finaliser): the same
+    in every process and version, unrelated to the order in which keys were handed out."""
+    z = keys.astype(np.uint64) + np.uint64(0x9E3779B97F4A7C15)  # wraps modulo 2**64, as meant
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return z ^ (z >> np.uint64(31))
+
+
+def _picks(keys: np.ndarray, wanted: int) -> np.ndarray:
+    """Positions [wanted] along the trajectory of the frames the cloud reads (1 <= wanted <= len(keys)):
+    the trajectory cut into `wanted` runs of equal length, and in each the frame of least `_rank`.
+
+    A commit of a few frames moves each run's ends by at most about as many frames, and a run's pick
+    changes only when the frame it gains or loses ranks below the rest of it: about 2 * wanted**2 / N
+    picks change for a frame added or deleted in a map of N frames (0.2 for 10k frames), plus the run
+    the frame falls in (its pick when it ranks least there), so the points of that many frames are read
+    again, not of every pick as with evenly spaced positions (which all move when N changes).
+    """
+    rank = _rank(keys)
+    bounds = (np.arange(wanted + 1) * len(keys)) // wanted
+    return np.array(
+        [
+            a + int(np.argmin(rank[a:b]))
+            for a, b in zip(bounds[:-1].tolist(), bounds[1:].tolist(), strict=True)
+        ],
+        dtype=np.int64,
+    )
+
+
 def cloud_of(view: MapView, max_points: int) -> MapCloud:
     """At most `max_points` stored points of `view`'s version, in map coordinates.
 
-    The frames read are evenly spaced along the trajectory; each gives an evenly strided share of its
-    points, and the union is thinned evenly to the budget. Deterministic for a version and budget.
+    The frames read are one from each of `MAX_CLOUD_FRAMES` equal runs of the trajectory, chosen by key
+    (`_picks`) so that a commit changes few of them; each gives an evenly strided share of its points,
+    and the union is thinned evenly to the budget. Deterministic for a version and budget.
     """
     if max_points < 1:
         raise ValueError("max_points must be >= 1")
@@ -282,21 +328,17 @@ def cloud_of(view: MapView, max_points: int) -> MapCloud:
     n = len(trajectory.frame_ids)
     xyz = np.zeros((0, 3), dtype=np.float32)
     rgb = np.zeros((0, 3), dtype=np.uint8)
-    picked: list[int] = []
+    sampled: tuple[str, ...] = ()
     if n:
-        wanted = min(n, MAX_CLOUD_FRAMES, max_points)
-        positions = np.unique(np.linspace(0, n - 1, wanted).round().astype(np.int64))
+        positions = _picks(trajectory.keys, min(n, MAX_CLOUD_FRAMES, max_points))
         picked = trajectory.keys[positions].tolist()
+        sampled = tuple(trajectory.frame_ids[p] for p in positions.tolist())
         share = math.ceil(max_points / len(picked))
         frames = _frames_of(view)
         with frames.lock:
             samples, unread = frames.samples_of(share, picked)
             if unread:
-                ids = [
-                    trajectory.frame_ids[p]
-                    for p, k in zip(positions.tolist(), picked, strict=True)
-                    if k in unread
-                ]
+                ids = [frame_id for frame_id, k in zip(sampled, picked, strict=True) if k in unread]
                 geometry = view.fetch_geometry(ids)
                 read = [k for k in picked if k in unread]  # the order of `ids`
                 for key, pose, points in zip(read, geometry.poses, geometry.points, strict=True):
@@ -313,7 +355,7 @@ def cloud_of(view: MapView, max_points: int) -> MapCloud:
         version=view.version,
         xyz=np.ascontiguousarray(xyz, dtype=np.float32),
         rgb=np.ascontiguousarray(rgb),
-        frames_sampled=len(picked),
+        sampled=sampled,
     )
     with _lock:
         kept = _clouds.setdefault(view, {})

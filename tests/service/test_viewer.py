@@ -188,45 +188,82 @@ def test_the_package_ships_every_static_file() -> None:
     assert {"LICENSE", "NOTICE"} <= {p.name for p in (STATIC / "swagger-ui").iterdir()}
 
 
+def _line_map(store, name: str, count: int, first: int = 0) -> list:
+    """Records of `count` frames at x = first.. (metres, 1 apart, timed in that order), each storing 50
+    grey points at its camera centre; map `name` created in `store` if it is not there."""
+    from index import FrameRecord, Intrinsics, MapConfig
+
+    if name not in store.list_maps():
+        store.create_map(
+            name,
+            MapConfig(model_fingerprint="test", descriptor_dim=8, num_centres=4, centre_dim=4, max_points=50),
+        )
+    rng = np.random.default_rng(first)
+    records = []
+    for i in range(first, first + count):
+        descriptor = rng.standard_normal(8).astype(np.float32)
+        points = np.zeros((50, 9), dtype=np.float16)
+        points[:, 6:9] = 0.5
+        records.append(
+            FrameRecord(
+                frame_id=f"f{i:04d}",
+                pose=_pose(float(i)),
+                intrinsics=Intrinsics(500.0, 500.0, 320.0, 240.0, 640, 480),
+                model_fingerprint="test",
+                descriptor=descriptor / np.linalg.norm(descriptor),
+                centres=rng.standard_normal((4, 4)).astype(np.float16),
+                centre_xyz=rng.standard_normal((4, 3)).astype(np.float32),
+                points=points,
+                timestamp=float(i),
+            )
+        )
+    return records
+
+
 def test_the_cloud_reads_a_bounded_number_of_frames_spread_along_the_trajectory(tmp_path: Path) -> None:
     # 80 frames at x = 0..79 m, each storing 50 points at its camera centre: the cloud of a map larger
-    # than MAX_CLOUD_FRAMES reads that many frames, evenly from first to last.
-    from index import FrameRecord, Intrinsics, MapConfig, MapStore
+    # than MAX_CLOUD_FRAMES reads that many frames, one from each of as many equal runs of the trajectory.
+    from index import MapStore
     from service.map_overview import MAX_CLOUD_FRAMES, cloud_of, trajectory_of
 
-    config = MapConfig(model_fingerprint="test", descriptor_dim=8, num_centres=4, centre_dim=4, max_points=50)
-    rng = np.random.default_rng(0)
     store = MapStore(tmp_path / "store")
-    store.create_map("line", config)
+    records = _line_map(store, "line", 80)
     with store.open_map("line") as m:
-        records = []
-        for i in range(80):
-            descriptor = rng.standard_normal(8).astype(np.float32)
-            points = np.zeros((50, 9), dtype=np.float16)
-            points[:, 6:9] = 0.5
-            records.append(
-                FrameRecord(
-                    frame_id=f"f{i:02d}",
-                    pose=_pose(float(i)),
-                    intrinsics=Intrinsics(500.0, 500.0, 320.0, 240.0, 640, 480),
-                    model_fingerprint="test",
-                    descriptor=descriptor / np.linalg.norm(descriptor),
-                    centres=rng.standard_normal((4, 4)).astype(np.float16),
-                    centre_xyz=rng.standard_normal((4, 3)).astype(np.float32),
-                    points=points,
-                    timestamp=float(i),
-                )
-            )
         m.add_frames(records)
         view = m.snapshot()
-        assert trajectory_of(view).frame_ids[:3] == ("f00", "f01", "f02")
+        assert trajectory_of(view).frame_ids[:3] == ("f0000", "f0001", "f0002")
         cloud = cloud_of(view, 10_000)
         assert cloud.frames_sampled == MAX_CLOUD_FRAMES < 80
         xs = np.unique(cloud.xyz[:, 0].round())
-        assert len(xs) == MAX_CLOUD_FRAMES and xs[0] == 0 and xs[-1] == 79
-        assert np.diff(xs).max() <= np.ceil(79 / (MAX_CLOUD_FRAMES - 1))
+        assert xs.tolist() == [float(frame_id[1:]) for frame_id in cloud.sampled]
+        runs = (np.arange(MAX_CLOUD_FRAMES + 1) * 80) // MAX_CLOUD_FRAMES
+        assert np.array_equal(np.searchsorted(xs, runs[:-1]), np.arange(MAX_CLOUD_FRAMES))  # one a run
         assert len(cloud.xyz) == MAX_CLOUD_FRAMES * 50 and (cloud.rgb == 128).all()
         assert len(cloud_of(view, 100).xyz) == 100
+
+
+def test_a_commit_changes_few_of_the_cloud_frames(tmp_path: Path) -> None:
+    # A 2000-frame map extended and pruned one frame at a time: each commit changes at most a few of
+    # the sampled frames (about 1 expected), where frames spaced evenly by position would all move.
+    from index import MapStore
+    from service.map_overview import MAX_CLOUD_FRAMES, cloud_of
+
+    store = MapStore(tmp_path / "store")
+    records = _line_map(store, "long", 2000)
+    with store.open_map("long") as m:
+        m.add_frames(records)
+        before = set(cloud_of(m.snapshot(), 50_000).sampled)
+        changed = []
+        for k in range(10):
+            if k % 2:
+                m.delete_frames([f"f{(k * 397) % 2000:04d}"])
+            else:
+                m.add_frames(_line_map(store, "long", 1, first=2000 + k))
+            after = set(cloud_of(m.snapshot(), 50_000).sampled)
+            assert len(after) == MAX_CLOUD_FRAMES
+            changed.append(len(after - before))
+            before = after
+        assert max(changed) <= 3 and sum(changed) <= 12, changed
 
 
 def _record(
