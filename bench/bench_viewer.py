@@ -12,7 +12,8 @@ each first once right after the server opened the map (the store's files may sti
 frame deleted: a new version, so the pose scan, the points read and the serialisation all run again,
 the case of a served map that is being extended); p50 / p99 in ms. The two reads are also timed in
 process (no HTTP) on a freshly opened map and after each commit, wall and CPU time: on a shared machine
-the CPU time says what the reads cost without the other work. The load average is printed with them.
+the CPU time says what the reads cost without the other work; with them, how many frames' points the
+cloud read again after each commit. The load average is printed with them.
 
 `--browser` also ingests TUM fr3/teddy (its 190 frames with ground truth, less frame 101) over REST
 into another server and opens it in headless Chromium `--loads` times: the page's own "drawn in"
@@ -78,7 +79,10 @@ def in_process(store: Path, commits: int) -> dict:
             wall, cpu = time.perf_counter(), time.process_time()
             read()
             out[name] = ((time.perf_counter() - wall) * 1000, (time.process_time() - cpu) * 1000)
+        sampled.append(set(cloud_of(view, 50_000).sampled))
         return out
+
+    sampled: list[set[str]] = []
 
     with MapStore(store).open_map(MAP) as m:
         view = m.snapshot()
@@ -89,7 +93,7 @@ def in_process(store: Path, commits: int) -> dict:
         for k in range(commits):
             m.delete_frames([ids[-2 - k]])
             after.append(run(m.snapshot()))
-    return {
+    out: dict = {
         name: {
             "first_read_ms": round(first[name][0], 1),
             "after_commit_wall": percentiles([a[name][0] for a in after]),
@@ -97,6 +101,11 @@ def in_process(store: Path, commits: int) -> dict:
         }
         for name in first
     }
+    # Frames whose points the cloud read again after each commit (those it did not sample before).
+    out["cloud_50000"]["frames_read_after_commit"] = [
+        len(sampled[i] - sampled[i - 1]) for i in range(1, len(sampled))
+    ]
+    return out
 
 
 def endpoints(store: Path, model: Path, repeats: int, commits: int, tmp: Path) -> dict:
