@@ -10,6 +10,8 @@ created again under the same name has another identity.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from index.schema import fixed_to_numpy
@@ -21,6 +23,13 @@ _COLUMNS = ["key", "timestamp", "pose"]
 def map_identity(view: MapView) -> str:
     """The uuid of the map `view` reads (new for every created or imported map, whatever its name)."""
     return view._ctx.map_uuid
+
+
+def derived_file(view: MapView, name: str) -> Path:
+    """Where a reader may keep data derived from `view`'s map: `derived/NAME` in the map's folder
+    (deleted with the map; the store reads nothing there). Such data must name the `map_identity` it
+    was derived under: a map deleted and created again under the same name finds the old file."""
+    return view._ctx.map_dir / "derived" / name
 
 
 def poses_at(view: MapView, positions: np.ndarray) -> tuple[np.ndarray, tuple[float | None, ...]]:

@@ -23,13 +23,16 @@ import re
 import threading
 import weakref
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pydantic_core
 
 from index import MapView
-from index.pose_rows import map_identity, poses_at
+from index.pose_rows import derived_file, map_identity, poses_at
+from service import map_overview_file
 
 log = logging.getLogger(__name__)
 
@@ -46,6 +49,8 @@ _BUDGETS_KEPT = 4
 _PAGES_KEPT = 16
 # Maps whose per-frame state is kept (least recently read dropped first).
 _MAPS_KEPT = 16
+# The per-frame state's file in the map's folder (`map_overview_file`).
+FRAMES_FILE = "viewer-frames.bin"
 
 
 @dataclass(frozen=True, eq=False)
@@ -54,7 +59,8 @@ class Trajectory:
 
     poses [N x 16] float64, row-major 4x4 camera->map, metres, OpenCV camera axes; keys [N] int64 the
     records' keys. The `*_json` arrays [N] (object) hold each frame's id, pose (its 16 numbers, without
-    the brackets) and timestamp as JSON.
+    the brackets) and timestamp as JSON. `encoded`: how many of the frames were read and written as
+    JSON for this version (the others were held, or loaded from the map's frames file).
     """
 
     version: int
@@ -65,6 +71,7 @@ class Trajectory:
     id_json: np.ndarray
     pose_json: np.ndarray
     stamp_json: np.ndarray
+    encoded: int
 
 
 @dataclass(frozen=True, eq=False)
@@ -125,12 +132,16 @@ def _objects(items: list) -> np.ndarray:
 class _MapFrames:
     """One map's frames of the last version read, sorted by key: id, pose, timestamp (as float with a
     "missing" flag, and as the stored value) and their JSON; and the cloud samples of the frames last
-    sampled, per share of the budget."""
+    sampled, per share of the budget. The frames start from the map's frames file when it has one and
+    are written back to it (in the background) once a quarter of them were encoded since."""
 
     _ROWS = ("keys", "ids", "poses", "times", "missing", "stamps", "id_json", "pose_json", "stamp_json")
 
-    def __init__(self) -> None:
+    def __init__(self, identity: str, path: Path) -> None:
         self.lock = threading.Lock()
+        self.identity, self.path = identity, path
+        self.loaded = False
+        self.unsaved = 0
         self.keys = np.zeros(0, dtype=np.int64)
         self.ids = np.zeros(0, dtype=str)
         self.poses = np.zeros((0, 16))
@@ -141,6 +152,12 @@ class _MapFrames:
 
     def trajectory(self, view: MapView) -> Trajectory:
         """`view`'s trajectory, reading only the rows not held; the state then holds exactly `view`'s."""
+        if not self.loaded:
+            self.loaded = True
+            saved = map_overview_file.load(self.path, self.identity)
+            if saved is not None:
+                for name in self._ROWS:
+                    setattr(self, name, saved[name])
         keys = view.rows.keys  # storage order
         at = np.minimum(np.searchsorted(self.keys, keys), max(len(self.keys) - 1, 0))
         held = self.keys[at] == keys if len(self.keys) else np.zeros(len(keys), dtype=bool)
@@ -168,6 +185,11 @@ class _MapFrames:
         by_key = np.argsort(rows["keys"])
         for name in self._ROWS:
             setattr(self, name, rows[name][by_key])
+        self.unsaved += len(new)
+        if self.unsaved * 4 > len(keys):
+            self.unsaved = 0
+            held_rows = {name: getattr(self, name) for name in self._ROWS}  # replaced, never changed
+            _in_background(lambda: map_overview_file.save(self.path, self.identity, held_rows))
         # Ids are unique, so the order does not depend on the rows' order here.
         order = np.lexsort((rows["ids"], rows["times"], rows["missing"]))
         poses = np.ascontiguousarray(rows["poses"][order])
@@ -181,6 +203,7 @@ class _MapFrames:
             id_json=rows["id_json"][order],
             pose_json=rows["pose_json"][order],
             stamp_json=rows["stamp_json"][order],
+            encoded=len(new),
         )
 
     def samples_of(
@@ -208,7 +231,7 @@ _pages: weakref.WeakKeyDictionary[Trajectory, dict[tuple[str, int, int], bytes]]
 def _frames_of(view: MapView) -> _MapFrames:
     identity = map_identity(view)
     with _lock:
-        frames = _maps.pop(identity, None) or _MapFrames()
+        frames = _maps.pop(identity, None) or _MapFrames(identity, derived_file(view, FRAMES_FILE))
         _maps[identity] = frames
         while len(_maps) > _MAPS_KEPT:
             _maps.popitem(last=False)
@@ -372,26 +395,32 @@ def etag(view: MapView, *what: object) -> str:
     return '"' + hashlib.blake2b(text.encode(), digest_size=12).hexdigest() + '"'
 
 
-_warm_queue: queue.SimpleQueue[MapView] = queue.SimpleQueue()
-_warm_thread: threading.Thread | None = None
+# Work done off the request threads, in order: warm-ups and writes of frames files.
+_background: queue.SimpleQueue[Callable[[], object]] = queue.SimpleQueue()
+_background_thread: threading.Thread | None = None
 
 
 def warm(view: MapView) -> None:
     """Compute `view`'s trajectory (with every frame's JSON) and its `VIEWER_CLOUD_POINTS` cloud on a
     background thread; returns at once. Requests for it meanwhile wait for that computation."""
-    global _warm_thread
-    _warm_queue.put(view)
+    _in_background(lambda: cloud_of(view, VIEWER_CLOUD_POINTS))  # the trajectory on the way
+
+
+def _in_background(task: Callable[[], object]) -> None:
+    global _background_thread
+    _background.put(task)
     with _lock:
-        if _warm_thread is None:
-            _warm_thread = threading.Thread(target=_warm_forever, name="placerec-viewer-warm", daemon=True)
-            _warm_thread.start()
+        if _background_thread is None:
+            _background_thread = threading.Thread(target=_run_background, name="placerec-viewer", daemon=True)
+            _background_thread.start()
 
 
-def _warm_forever() -> None:
+def _run_background() -> None:
     while True:
-        view = _warm_queue.get()
+        task = _background.get()
         try:
-            cloud_of(view, VIEWER_CLOUD_POINTS)  # the trajectory on the way
-        except Exception as exc:  # a map deleted or refused meanwhile: the request that reads it says so
-            log.info("viewer warm-up of map %r skipped: %s", view.name, exc)
-        del view
+            task()
+        except Exception as exc:  # a map deleted or refused meanwhile (the request that reads it says so),
+            # or a frames file that cannot be written (a read-only store): the reads are computed instead
+            log.info("viewer background task skipped: %s", exc)
+        del task

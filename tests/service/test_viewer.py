@@ -407,3 +407,86 @@ def test_polling_clients_get_304_until_a_commit(keyed) -> None:
         changed = keyed.get(path, headers={**_auth("reader-a"), "If-None-Match": tag})
         assert changed.status_code == 200 and changed.headers["etag"] != tag
     assert keyed.get("/v1/maps/a-poll/trajectory", headers=_auth("reader-a")).json()["total"] == 2
+
+
+_RESTARTED = """
+import hashlib, sys
+from index import MapStore
+from service.map_overview import page_json, trajectory_of
+with MapStore(sys.argv[1]).open_map(sys.argv[2]) as m:
+    trajectory = trajectory_of(m.snapshot())
+    print(trajectory.encoded, hashlib.sha256(page_json("live", trajectory, 0, 10_000)).hexdigest())
+"""
+
+
+@pytest.mark.slow
+def test_a_restarted_reader_loads_the_frames_file_and_distrusts_a_damaged_one(tmp_path: Path) -> None:
+    # Each "restart" is a new process: it encodes only the frames the file lacks, answers the page a
+    # process that computed everything answers, and computes everything where the file is damaged or
+    # was written for another map identity.
+    import hashlib
+    import subprocess
+    import sys
+    import time
+
+    from server_process import quiet_env
+
+    from index import MapConfig, MapStore
+    from index.pose_rows import derived_file
+    from service.map_overview import FRAMES_FILE, page_json, trajectory_of
+
+    def restarted(name: str) -> tuple[int, str]:
+        out = subprocess.run(
+            [sys.executable, "-c", _RESTARTED, str(tmp_path / "store"), name],
+            capture_output=True,
+            text=True,
+            check=True,
+            cwd=ROOT,
+            env=quiet_env(),
+            timeout=120,
+        )
+        encoded, digest = out.stdout.split()
+        return int(encoded), digest
+
+    def here(view) -> tuple[int, str]:
+        trajectory = trajectory_of(view)
+        return trajectory.encoded, hashlib.sha256(page_json("live", trajectory, 0, 10_000)).hexdigest()
+
+    def written(path: Path, since: float) -> None:
+        deadline = time.monotonic() + 30
+        while not (path.exists() and path.stat().st_mtime_ns > since) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert path.exists(), "the frames file was not written"
+
+    config = MapConfig(model_fingerprint="test", descriptor_dim=8, num_centres=4, centre_dim=4, max_points=40)
+    rng = np.random.default_rng(2)
+    store = MapStore(tmp_path / "store")
+    store.create_map("live", config)
+    with store.open_map("live") as m:
+        m.add_frames([_record(i, rng, float(i) if i % 5 else None) for i in range(60)])
+        view = m.snapshot()
+        path = derived_file(view, FRAMES_FILE)
+        encoded, digest = here(view)
+        assert encoded == 60
+        written(path, 0)
+        assert restarted("live") == (0, digest)
+        # A commit: the file still holds the deleted frames and lacks the new ones.
+        m.delete_frames(["f003", "f010"])
+        m.add_frames([_record(i, rng, float(i)) for i in range(60, 63)])
+        encoded, digest = here(m.snapshot())
+        assert encoded == 3
+        assert restarted("live") == (3, digest)
+        # Damaged (one byte flipped): ignored.
+        raw = bytearray(path.read_bytes())
+        raw[len(raw) // 2] ^= 0x01
+        path.write_bytes(bytes(raw))
+        assert restarted("live") == (61, digest)
+        # Another map's file, byte for byte intact, in this map's folder: ignored.
+        store.import_map(m.snapshot().export(tmp_path / "copy.placerec"), "copy")
+    with store.open_map("copy") as copy:
+        theirs = derived_file(copy.snapshot(), FRAMES_FILE)
+        started = time.time_ns()
+        assert here(copy.snapshot())[0] == 61
+        written(theirs, started - 1)
+    path.write_bytes(theirs.read_bytes())
+    assert restarted("live") == (61, digest)
