@@ -7,10 +7,11 @@ on it (127.0.0.1, free ports) and times, from a client on the same machine:
   * GET /v1/maps/{id}/trajectory?limit=10000 (the whole map in one page) and ?limit=1000 (one page),
   * GET /v1/maps/{id}/cloud?max_points=50000 (what the viewer asks for),
 
-each first once right after the server opened the map (the store's files may still be on disk), then
-`--repeats` times ("warm": the per-version caches), then once after each of `--commits` commits (a
-frame deleted: a new version, so the pose scan, the points read and the serialisation all run again,
-the case of a served map that is being extended); p50 / p99 in ms. The two reads are also timed in
+each first once right after the server opened the map (the store's files may still be in the page
+cache; no viewer frames file), then `--repeats` times ("warm": the per-version caches), then once
+after each of `--commits` commits (a frame deleted: a new version, the case of a served map that is
+being edited), then once after the server is restarted (it loads the frames file the first wrote);
+p50 / p99 in ms. The two reads are also timed in
 process (no HTTP) on a freshly opened map and after each commit, wall and CPU time: on a shared machine
 the CPU time says what the reads cost without the other work; with them, how many frames' points the
 cloud read again after each commit. The load average is printed with them.
@@ -108,9 +109,22 @@ def in_process(store: Path, commits: int) -> dict:
     return out
 
 
+def frames_file(store: Path) -> Path:
+    """The viewer's frames file of the bench map (service.map_overview_file)."""
+    from index import MapStore
+    from index.pose_rows import derived_file
+    from service.map_overview import FRAMES_FILE
+
+    with MapStore(store).open_map(MAP) as m:
+        return derived_file(m.snapshot(), FRAMES_FILE)
+
+
 def endpoints(store: Path, model: Path, repeats: int, commits: int, tmp: Path) -> dict:
-    """Client timings of the reads through a real server: the first after start, warm, and the first
-    after each of `commits` commits (a frame deleted before each read: a new version, nothing cached)."""
+    """Client timings of the reads through a real server: the first after start (no viewer frames file:
+    a map this store's servers never showed), warm, the first after each of `commits` commits (a frame
+    deleted before each read: a new version, nothing cached), and the first after a restart (the
+    frames file the first server wrote)."""
+    frames_file(store).unlink(missing_ok=True)  # in_process() wrote one
     server = server_process.start(store, model, tmp / "server.log", args=["--no-grpc"])
     out: dict[str, dict] = {}
     try:
@@ -133,6 +147,16 @@ def endpoints(store: Path, model: Path, repeats: int, commits: int, tmp: Path) -
                     after[name].append(timed_get(http, path)[0])
             for name, values in after.items():
                 out[name]["first_after_commit"] = percentiles(values)
+    finally:
+        server_process.stop(server)
+    written = frames_file(store)
+    out["frames_file_bytes"] = written.stat().st_size if written.exists() else None
+    server = server_process.start(store, model, tmp / "server.log", args=["--no-grpc"])
+    try:
+        with httpx.Client(base_url=server.rest_url, timeout=120) as http:
+            timed_get(http, f"/v1/maps/{MAP}")
+            for name, path in READS.items():
+                out[name]["first_after_restart_ms"] = round(timed_get(http, path)[0], 1)
     finally:
         server_process.stop(server)
     return out
