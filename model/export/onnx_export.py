@@ -35,7 +35,7 @@ import onnx
 import torch
 from torch import nn
 
-from model.checkpoint import read_checkpoint
+from model.checkpoint import CheckpointError, read_checkpoint, save_checkpoint
 from model.config_json import config_to_dict
 from model.cscpr import CSCPRModel
 from model.export.graphs import (
@@ -79,7 +79,8 @@ class ExportConfig:
     checkpoint: a model.checkpoint file (copied to out_dir/checkpoint.pt); or
     variant: a registered model variant, randomly initialised with `seed` (tests and benchmarks only:
         its scores mean nothing; the sidecars say "trained": false).
-    Exactly one of the two for main(); export_model_dir() takes the model itself and neither.
+    Both: the checkpoint's weights on the variant's input (build_model); main() needs at least one,
+    export_model_dir() takes the model itself and neither.
     opset: ONNX opset (17: LayerNormalization, ScatterElements with reduction).
     force: re-export even when the folder already holds this model's graphs.
     verify: run the graphs in ONNX Runtime on synthetic frames and compare them to torch.
@@ -98,13 +99,25 @@ class ExportConfig:
     tolerance: float = 1e-4
     ranking: RankingConfig = field(default_factory=RankingConfig)
 
-    def __post_init__(self) -> None:
-        if self.checkpoint is not None and self.variant is not None:
-            raise ValueError("give one of checkpoint and variant, not both")
-
 
 def build_model(cfg: ExportConfig) -> tuple[CSCPRModel, dict[str, Any]]:
-    """The model to export (eval mode) and the sidecar's "source" entry."""
+    """The model to export (eval mode) and the sidecar's "source" entry.
+
+    checkpoint and variant together: the checkpoint's weights on the variant's input (its networks must
+    be the checkpoint's: every weight loads unchanged, else CheckpointError); a new model, so a new
+    fingerprint.
+    """
+    if cfg.checkpoint is not None and cfg.variant is not None:
+        ckpt = read_checkpoint(cfg.checkpoint)
+        model = CSCPRModel(get_variant(cfg.variant))
+        try:
+            model.load_state_dict(ckpt.state_dict, strict=True)
+        except RuntimeError as err:
+            raise CheckpointError(
+                f"the weights of {cfg.checkpoint} do not fit variant {cfg.variant!r}'s networks: {err}"
+            ) from err
+        source = {"checkpoint": str(cfg.checkpoint), "variant": cfg.variant, "weights_of": ckpt.fingerprint}
+        return model.eval(), source
     if cfg.checkpoint is not None:
         return read_checkpoint(cfg.checkpoint).build(), {"checkpoint": str(cfg.checkpoint), "variant": None}
     if cfg.variant is None:
@@ -369,6 +382,14 @@ def main(cfg: ExportConfig) -> Path:
     """Pipeline step: build the model named by cfg and export it as a model folder into cfg.out_dir."""
     model, source = build_model(cfg)
     out = export_model(model, cfg, source, trained=cfg.checkpoint is not None)
-    if cfg.checkpoint is not None:
+    if cfg.checkpoint is not None and cfg.variant is not None:
+        # The weights now belong to another config: the folder's checkpoint is that model, not a copy.
+        metadata = {
+            "weights_from": str(cfg.checkpoint),
+            "weights_of": source["weights_of"],
+            "variant": cfg.variant,
+        }
+        save_checkpoint(out / CHECKPOINT_FILE, model, metadata)
+    elif cfg.checkpoint is not None:
         _copy_checkpoint(Path(cfg.checkpoint), out / CHECKPOINT_FILE)
     return out

@@ -2,6 +2,8 @@
 
     placerec export --checkpoint runs/cpu/best.pt --out models/cpu [--ranking fused]
     placerec export --variant test --random-init --seed 0 --out models/test    # untrained: tests, benches
+    placerec export --checkpoint model/weights/cpu/checkpoint.pt --variant cpu_fast --out models/cpu_fast
+        # a checkpoint's weights on another variant's input (the networks must be the same)
 
 torch and onnx are imported inside the command only, so the serving CLI never loads them.
 """
@@ -23,7 +25,12 @@ def export(
         Path | None, typer.Option("--checkpoint", help="A placerec checkpoint (copied to OUT/checkpoint.pt).")
     ] = None,
     variant: Annotated[
-        str | None, typer.Option("--variant", help="A registered model variant; needs --random-init.")
+        str | None,
+        typer.Option(
+            "--variant",
+            help="A registered model variant: with --random-init untrained; with --checkpoint that "
+            "checkpoint's weights on this variant's input (its networks must match).",
+        ),
     ] = None,
     random_init: Annotated[
         bool,
@@ -44,9 +51,9 @@ def export(
     global_weight: GlobalWeight = 0.5,
 ) -> None:
     """Export a trained checkpoint, or an untrained variant, to a model folder; print a JSON summary."""
-    if (checkpoint is None) == (variant is None):
-        raise typer.BadParameter("give exactly one of --checkpoint and --variant")
-    if variant is not None and not random_init:
+    if checkpoint is None and variant is None:
+        raise typer.BadParameter("give --checkpoint, --variant, or both")
+    if variant is not None and checkpoint is None and not random_init:
         raise typer.BadParameter("--variant exports an untrained model: say so with --random-init")
     if checkpoint is not None and random_init:
         raise typer.BadParameter("--random-init goes with --variant, not --checkpoint")

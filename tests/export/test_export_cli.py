@@ -69,13 +69,48 @@ def test_export_checkpoint(tmp_path: Path) -> None:
     assert ModelRuntime.from_dir(out).fingerprint == read_checkpoint(ckpt).fingerprint
 
 
+@pytest.mark.slow
+def test_export_checkpoint_on_another_variants_input(tmp_path: Path) -> None:
+    """--checkpoint with --variant: the same weights on the variant's input, a new model (and checkpoint);
+    weights that do not fit the variant's networks are refused."""
+    import torch
+
+    from model.checkpoint import read_checkpoint, save_checkpoint
+    from model.cscpr import CSCPRModel
+    from model.variants import get_variant
+
+    torch.manual_seed(5)
+    cpu = save_checkpoint(tmp_path / "cpu.pt", CSCPRModel(get_variant("cpu")))
+    out = tmp_path / "fast"
+    done = placerec(
+        "export", "--checkpoint", str(cpu), "--variant", "cpu_fast", "--out", str(out), "--no-verify"
+    )
+    assert done.returncode == 0, done.stderr
+    summary = json.loads(done.stdout)
+    assert summary["trained"] is True and summary["model_name"] == "cpu_fast"
+    derived, original = read_checkpoint(out / "checkpoint.pt"), read_checkpoint(cpu)
+    assert derived.config == get_variant("cpu_fast") and derived.fingerprint != original.fingerprint
+    assert derived.metadata["weights_of"] == original.fingerprint
+    assert all(torch.equal(derived.state_dict[k], v) for k, v in original.state_dict.items())
+    runtime = ModelRuntime.from_dir(out)
+    assert runtime.fingerprint == derived.fingerprint
+    assert runtime.preprocess_config.num_points == get_variant("cpu_fast").preprocess.num_points
+
+    tiny = save_checkpoint(tmp_path / "test.pt", CSCPRModel(get_variant("test")))
+    refused = placerec(
+        "export", "--checkpoint", str(tiny), "--variant", "cpu_fast", "--out", str(tmp_path / "x")
+    )
+    assert refused.returncode == 2 and "do not fit variant 'cpu_fast'" in refused.stderr
+    assert not (tmp_path / "x" / "encoder.onnx").exists()
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [
         (["--variant", "test"], "--random-init"),
         # These two get past argument parsing and import torch in the subprocess (several seconds).
         pytest.param(["--variant", "nope", "--random-init"], "unknown variant", marks=pytest.mark.slow),
-        ([], "exactly one of"),
+        ([], "--checkpoint, --variant, or both"),
         pytest.param(["--checkpoint", "missing.pt"], "not found", marks=pytest.mark.slow),
     ],
 )
