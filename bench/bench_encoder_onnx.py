@@ -1,11 +1,13 @@
 """ONNX Runtime latency of the encoder graph (encoder + SCC) per frame, through service.runtime.
 
-    python bench/bench_encoder_onnx.py [--variants paper cpu] [--threads 1 2] [--repeats 20] [--models DIR]
+    python bench/bench_encoder_onnx.py [--variants cpu cpu_fast paper] [--threads 1 2] [--repeats 20] [--models DIR]
+    python bench/bench_encoder_onnx.py --model-dir model/weights/cpu_fast --threads 1    # a model folder
     python bench/bench_encoder_onnx.py --variants cpu --session-options [--rounds 6]
 
 For each variant: exports a randomly initialised model folder (model.export.export_model_dir; reused
-from --models DIR when it holds one), then times ModelRuntime.embed on the first TUM fr1/xyz frame's
-network input (preprocessing excluded; bench/bench_preprocess.py times that) with 1 and 2 intra-op
+from --models DIR when it holds one; --model-dir times given folders instead), then times
+ModelRuntime.embed on the first TUM fr1/xyz frame preprocessed with that model's own PreprocessConfig
+(its point count and pyramid; preprocessing excluded; bench/bench_preprocess.py times that) with 1 and 2 intra-op
 threads (spinning off, as served). Prints the median and min milliseconds, and for one thread an ONNX
 Runtime profile: kernel time by operator type and by encoder stage (the module prefix of the node
 names), as milliseconds per frame. Other processes on the machine skew the numbers: the load average
@@ -143,7 +145,8 @@ def compare_sessions(path: Path, feed: dict, rounds: int, repeats: int) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--variants", nargs="+", default=["paper", "cpu"])
+    parser.add_argument("--variants", nargs="+", default=["cpu", "cpu_fast"])
+    parser.add_argument("--model-dir", nargs="+", type=Path, default=None, help="Model folders to time.")
     parser.add_argument("--threads", nargs="+", type=int, default=[1, 2])
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--profile-runs", type=int, default=10)
@@ -153,18 +156,21 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=6, help="Interleaved rounds of --session-options.")
     args = parser.parse_args()
 
-    frame, source = load_input()
     with tempfile.TemporaryDirectory() as tmp:
         root = args.models or Path(tmp)
         print(
-            f"input: {source}; onnxruntime {ort.__version__}; load average {os.getloadavg()[0]:.2f} "
-            f"on {os.cpu_count()} CPUs"
+            f"onnxruntime {ort.__version__}; load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs"
         )
-        for variant in args.variants:
-            folder = model_folder(variant, root)
+        folders = args.model_dir or [model_folder(variant, root) for variant in args.variants]
+        for folder in folders:
+            served = ModelRuntime.from_dir(folder)
+            variant = served.model_name if args.model_dir is None else str(folder)
+            frame, source = load_input(served.preprocess_config)
+            print(f"{variant}: input {source}, {served.preprocess_config.num_points} points")
             # The graph reads the kNN prefixes its encoder uses (ModelRuntime.table_widths).
-            widths = ModelRuntime.from_dir(folder).table_widths
-            feed = collate_arrays([dataclasses.replace(frame, pyramid=frame.pyramid.narrowed(widths))])
+            feed = collate_arrays(
+                [dataclasses.replace(frame, pyramid=frame.pyramid.narrowed(served.table_widths))]
+            )
             if args.session_options:
                 print(f"{variant}: session settings, {args.rounds} interleaved rounds of {args.repeats} runs")
                 compare_sessions(folder / "encoder.onnx", feed, args.rounds, args.repeats)

@@ -31,7 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from model.batch import collate  # noqa: E402
 from model.encoders.poco import PoCoEncoder  # noqa: E402
 from model.geometry.frame import Intrinsics, RGBDFrame  # noqa: E402
-from model.geometry.preprocess import NetworkInput, preprocess_frame, preprocess_points  # noqa: E402
+from model.geometry.preprocess import NetworkInput, PreprocessConfig, preprocess_frame, preprocess_points  # noqa: E402
 from model.networks.complexity import encoder_table  # noqa: E402
 from model.variants import get_variant  # noqa: E402
 
@@ -48,8 +48,10 @@ def tune_malloc() -> bool:
     return bool(libc.mallopt(_M_MMAP_THRESHOLD, 1 << 30) and libc.mallopt(_M_TRIM_THRESHOLD, 1 << 30))
 
 
-def load_input() -> tuple[NetworkInput, str]:
-    """The first TUM fr1/xyz frame preprocessed, or a synthetic room when the shared data are absent."""
+def load_input(preprocess: PreprocessConfig | None = None) -> tuple[NetworkInput, str]:
+    """The first TUM fr1/xyz frame preprocessed (with `preprocess`, default the cpu variant's input), or a
+    synthetic room when the shared data are absent."""
+    preprocess = preprocess or PreprocessConfig()
     default = Path(__file__).resolve().parents[1] / ".." / "shared" / "data"
     seq = Path(os.environ.get("PLACEREC_SHARED_DATA", default)) / "tum" / "rgbd_dataset_freiburg1_xyz_first10"
     depths, colours = sorted((seq / "depth").glob("*.png")), sorted((seq / "rgb").glob("*"))
@@ -59,11 +61,12 @@ def load_input() -> tuple[NetworkInput, str]:
         depth = np.asarray(Image.open(depths[0]))
         colour = np.asarray(Image.open(colours[0]).convert("RGB"))
         frame = RGBDFrame("tum", depth, 5000.0, TUM_FR1, colour)
-        return preprocess_frame(frame), f"TUM fr1/xyz {depths[0].name}"
+        return preprocess_frame(frame, preprocess), f"TUM fr1/xyz {depths[0].name}"
     rng = np.random.default_rng(0)
     u, v = rng.uniform(-2, 2, 40_000), rng.uniform(-1.5, 1.2, 40_000)
     xyz = np.stack([u, v, 3.0 + 0.4 * np.sin(2 * u) + 0.3 * np.cos(3 * v)], axis=1)
-    return preprocess_points(xyz, rng.uniform(0, 1, xyz.shape)), "synthetic surface (shared data not found)"
+    net = preprocess_points(xyz, rng.uniform(0, 1, xyz.shape), preprocess)
+    return net, "synthetic surface (shared data not found)"
 
 
 def time_forward(

@@ -29,6 +29,7 @@ from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -69,7 +70,7 @@ from service.results import (
     PoseEvidence,
 )
 from service.runtime import Embedding, ModelLoadError, ModelRuntime, RuntimeConfig, RuntimeInputError
-from service.settings import Settings
+from service.settings import Settings, shipped_model_named
 
 log = logging.getLogger(__name__)
 
@@ -153,6 +154,13 @@ def _store_errors() -> Iterator[None]:
 
 # What one frame of an ingest batch can be rejected for; anything else ends the whole request.
 _FRAME_ERRORS = (InvalidInput, TooLarge)
+
+
+def _timed(fn: Callable[..., Any], *args: Any) -> tuple[Any, float]:
+    """(fn(*args), its milliseconds): a stage run on a helper thread, timed where it runs."""
+    start = time.perf_counter()
+    out = fn(*args)
+    return out, (time.perf_counter() - start) * 1000.0
 
 
 def _pose16(pose: np.ndarray) -> tuple[float, ...]:
@@ -337,9 +345,12 @@ class Recognizer:
         """The map, refusing one encoded by another model (its descriptors mean nothing to ours)."""
         m = self._map(map_id)
         if m.config.model_fingerprint != self.fingerprint:
+            other = shipped_model_named(m.config.model_fingerprint)
+            serve_it = f" (or serve it with --model-dir {other})" if other is not None else ""
             raise FailedPrecondition(
                 f"map {map_id!r} was encoded by model {m.config.model_fingerprint!r}, the service runs "
-                f"{self.fingerprint!r}; re-ingest it with this model",
+                f"model {self.runtime.model_name!r} ({self.fingerprint!r}); re-ingest it with model "
+                f"{self.runtime.model_name!r}{serve_it}",
                 "map_id",
             )
         return m
@@ -665,7 +676,7 @@ class Recognizer:
         )
         pending_keypoints = None
         if want_keypoints and self._helpers is not None:
-            pending_keypoints = self._helpers.submit(self._timed_keypoints, decoded)
+            pending_keypoints = self._helpers.submit(_timed, self._keypoints, decoded)
         with watch.stage("preprocess"):
             net = self._network_input(decoded)
         with watch.stage("embed"):
@@ -691,6 +702,11 @@ class Recognizer:
         verify_ids = [ids[i] for i in ranked[: self.pose_step.verification.candidates]] if return_pose else []
         # Poses (and stored points, for the pose stage) of the matches and the verified candidates only.
         wanted = list(dict.fromkeys(top_ids + verify_ids))
+        # The candidates' keypoints are read on a helper while this thread reads their geometry (Lance
+        # releases the GIL in its reads).
+        pending_stored = None
+        if want_keypoints and decoded.color is not None and verify_ids and self._helpers is not None:
+            pending_stored = self._helpers.submit(_timed, view.fetch_keypoints, verify_ids)
         with watch.stage("fetch"), _store_errors():
             geometry = view.fetch_geometry(wanted) if wanted else None
         row = {fid: j for j, fid in enumerate(wanted)}
@@ -706,7 +722,7 @@ class Recognizer:
                 if pending_keypoints is not None:
                     query_keypoints, ms = pending_keypoints.result()
                 else:
-                    query_keypoints, ms = self._timed_keypoints(decoded)
+                    query_keypoints, ms = _timed(self._keypoints, decoded)
                 watch.ms["keypoints"] = ms
                 if query_keypoints is None:
                     note = "the query has no colour image: verified with geometry only"
@@ -717,8 +733,12 @@ class Recognizer:
             else:
                 note = "the query is a point cloud: verified with geometry only"
             if query_keypoints is not None:
-                with watch.stage("fetch_keypoints"), _store_errors():
-                    stored = view.fetch_keypoints(verify_ids)
+                if pending_stored is not None:
+                    with _store_errors():
+                        stored, watch.ms["fetch_keypoints"] = pending_stored.result()
+                else:
+                    with watch.stage("fetch_keypoints"), _store_errors():
+                        stored = view.fetch_keypoints(verify_ids)
                 with watch.stage("pose"):
                     candidates = [
                         KeypointCandidate(
@@ -780,11 +800,6 @@ class Recognizer:
             reasons=list(reasons),
             evidence=evidence,
         )
-
-    def _timed_keypoints(self, decoded: RGBDFrame) -> tuple[FrameKeypoints | None, float]:
-        start = time.perf_counter()
-        keypoints = self._keypoints(decoded)
-        return keypoints, (time.perf_counter() - start) * 1000.0
 
     def _centre_pose(
         self,
