@@ -13,23 +13,44 @@ The localization decision: with a pose, the model folder's calibrated operating 
 from __future__ import annotations
 
 import importlib.util
+import json
 from pathlib import Path
 from typing import Literal
 
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+#: The model folder `placerec serve` runs by default (model/weights/<name>). The previous one,
+#: model/weights/cpu, stays shipped: cpu_fast's weights come from its checkpoint, and maps ingested with
+#: it are served with `--model-dir model/weights/cpu` until they are re-ingested (docs/model_card.md).
+SHIPPED_MODEL = "cpu"
+
 
 def shipped_model_dir() -> Path:
-    """The folder of the shipped CPU model, ``model/weights/cpu`` of the installed package.
+    """The folder of the shipped CPU model, ``model/weights/<SHIPPED_MODEL>`` of the installed package.
 
     Found without importing `model` (serving stays light); the folder may not exist yet, which
     `Recognizer.open` reports clearly.
     """
     spec = importlib.util.find_spec("model")
     if spec is None or not spec.submodule_search_locations:
-        return Path("model") / "weights" / "cpu"
-    return Path(next(iter(spec.submodule_search_locations))) / "weights" / "cpu"
+        return Path("model") / "weights" / SHIPPED_MODEL
+    return Path(next(iter(spec.submodule_search_locations))) / "weights" / SHIPPED_MODEL
+
+
+def shipped_model_named(fingerprint: str) -> Path | None:
+    """The shipped model folder (model/weights/*) whose model has this fingerprint, if one has it.
+
+    Read from the encoder sidecars only (JSON), so a refusal can say which folder serves an old map.
+    """
+    root = shipped_model_dir().parent
+    for sidecar in sorted(root.glob("*/encoder.onnx.json")):
+        try:
+            if json.loads(sidecar.read_text(encoding="utf-8")).get("fingerprint") == fingerprint:
+                return sidecar.parent
+        except (OSError, ValueError):
+            continue
+    return None
 
 
 class Settings(BaseSettings):

@@ -323,6 +323,26 @@ def test_a_map_of_another_model_is_listed_but_not_served(make_app, tmp_path) -> 
     assert client.get("/v1/maps/old").json()["frame_count"] == 0
 
 
+def test_a_map_of_the_previous_shipped_model_says_which_model_folder_encoded_it(make_app, tmp_path) -> None:
+    import json
+
+    from index import MapConfig, MapStore
+    from service.settings import shipped_model_dir
+
+    previous = shipped_model_dir().parent / "cpu"
+    sidecar = previous / "encoder.onnx.json"
+    if not sidecar.is_file():
+        pytest.skip("the previous shipped model (model/weights/cpu) is not present")
+    fingerprint = json.loads(sidecar.read_text())["fingerprint"]
+    store = tmp_path / "old-model-store"
+    MapStore(store).create_map("kitchen", MapConfig(model_fingerprint=fingerprint, descriptor_dim=8))
+    client = make_app(store=store)
+    answer = client.post("/v1/maps/kitchen/localize", json=query_of(synthetic_frame(0)))
+    problem = _problem(answer, 409, "map_id")
+    assert "re-ingest it with model 'test'" in problem["detail"], problem
+    assert f"--model-dir {previous}" in problem["detail"], problem
+
+
 def _camera_cloud(seed: int) -> np.ndarray:
     depth = synthetic_depth(seed).astype(np.float32) / 1000.0
     v, u = np.nonzero(depth > 0)
