@@ -7,14 +7,15 @@ on it (127.0.0.1, free ports) and times, from a client on the same machine:
   * GET /v1/maps/{id}/trajectory?limit=10000 (the whole map in one page) and ?limit=1000 (one page),
   * GET /v1/maps/{id}/cloud?max_points=50000 (what the viewer asks for),
 
-each first once right after the server opened the map (the store's files may still be in the page
-cache; no viewer frames file), then `--repeats` times ("warm": the per-version caches), then once
-after each of `--commits` commits (a frame deleted: a new version, the case of a served map that is
-being edited), then once after the server is restarted (it loads the frames file the first wrote);
-p50 / p99 in ms. The two reads are also timed in
-process (no HTTP) on a freshly opened map and after each commit, wall and CPU time: on a shared machine
-the CPU time says what the reads cost without the other work; with them, how many frames' points the
-cloud read again after each commit. The load average is printed with them.
+each first once right after the server opened the map (no viewer frames file; the store's files may
+still be in the page cache), after one request into the viewer's routes that reads nothing, timed
+apart (FastAPI's set-up of those routes on their first request); then `--repeats` times ("warm": the
+per-version caches), then once after each of `--commits` commits (a frame deleted: a new version,
+the case of a served map that is being edited), then once after the server is restarted (it loads
+the frames file the first wrote); p50 / p99 in ms. The two reads are also timed in process (no HTTP)
+on a freshly opened map and after each commit, wall and CPU time: on a shared machine the CPU time
+says what the reads cost without the other work; with them, how many frames' points the cloud read
+again after each commit. The load average is printed with them.
 
 `--browser` also ingests TUM fr3/teddy (its 190 frames with ground truth, less frame 101) over REST
 into another server and opens it in headless Chromium `--loads` times: the page's own "drawn in"
@@ -61,6 +62,18 @@ def timed_get(http: httpx.Client, path: str) -> tuple[float, int]:
     if response.status_code != 200:
         raise RuntimeError(f"{path}: HTTP {response.status_code}: {response.text[:200]}")
     return ms, len(response.content)
+
+
+def first_viewer_route(http: httpx.Client) -> float:
+    """Client ms of a first request into the viewer's routes that reads nothing (a map that is not
+    there: 404). FastAPI (0.137 and later) builds an included router's routes (their parameters'
+    validators) on the first request routed into it, ~50-200 ms on this host: a once-per-process
+    cost of the framework, timed here apart from the reads."""
+    start = time.perf_counter()
+    status = http.get(f"/v1/maps/{MAP}-absent/trajectory?limit=1").status_code
+    if status != 404:
+        raise RuntimeError(f"the absent map answered HTTP {status}")
+    return round((time.perf_counter() - start) * 1000.0, 1)
 
 
 def in_process(store: Path, commits: int) -> dict:
@@ -130,6 +143,7 @@ def endpoints(store: Path, model: Path, repeats: int, commits: int, tmp: Path) -
     try:
         with httpx.Client(base_url=server.rest_url, timeout=120) as http:
             timed_get(http, f"/v1/maps/{MAP}")  # the connection and the first request's set-up
+            out["viewer_routes_first_request_ms"] = {"start": first_viewer_route(http)}
             for name, path in READS.items():
                 first_ms, size = timed_get(http, path)
                 warm = [timed_get(http, path)[0] for _ in range(repeats)]
@@ -155,6 +169,7 @@ def endpoints(store: Path, model: Path, repeats: int, commits: int, tmp: Path) -
     try:
         with httpx.Client(base_url=server.rest_url, timeout=120) as http:
             timed_get(http, f"/v1/maps/{MAP}")
+            out["viewer_routes_first_request_ms"]["restart"] = first_viewer_route(http)
             for name, path in READS.items():
                 out[name]["first_after_restart_ms"] = round(timed_get(http, path)[0], 1)
     finally:
