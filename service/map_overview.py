@@ -8,6 +8,9 @@ cloud. A new version therefore reads only the rows it added (a take of the key, 
 columns) and the points of the frames newly sampled, and re-encodes nothing it already encoded; what
 the per-map state holds is exactly the frames of the last version asked for, so it stays the size of
 the map (about 3x the trajectory's JSON) plus `MAX_CLOUD_FRAMES` frames' samples per budget kept.
+The frames are also kept in the map's folder (`map_overview_file`), so a process that opens the map
+again encodes only those the file lacks. The cloud's frames are chosen by key (`_picks`) so that a
+commit changes about one of them.
 
 `warm(view)` computes both for a map just opened, on a background thread, so the first request finds
 them ready (or waits for that one computation instead of doing it again).
