@@ -1,6 +1,7 @@
 """Plain server vs Ray Serve (1 and 2 replicas), and Ray Data batch vs the plain batch, in one run:
 
-    python bench/bench_ray.py [--duration 20] [--clients 4] [--batch-queries 720] [--out FILE]
+    python bench/bench_ray.py [--duration 20] [--clients 4] [--batch-queries 1000] [--batch-out-of-map M]
+        [--out FILE]
 
 Re-executes itself in a loopback-only network namespace (``unshare --net``, root) because Ray registers
 its node under the host's interface address. Builds a store with map "desk" (every 20th TUM fr1/rpy
@@ -13,8 +14,13 @@ frame from ../shared/data, `placerec ingest --store`, the shipped model) and the
     latency - the server's own timing_ms.total) minus the same for the plain server, from a sequential
     run of `--sequential` queries;
   * batch: `placerec batch` (plain engine: a server over gRPC, LocalizeStream) vs `placerec batch --engine
-    ray --actors 2` over the same `--batch-queries` fr1/rpy frames (stride 1): queries/s of the command's
-    own summary and wall seconds of the whole command (Ray start-up included).
+    ray --actors 2` over the same `--batch-queries` queries, written once as a folder of REST frame files
+    that both read (bench/batch_query_set.py: the in-map frames first, fr1/rpy at stride 1 then fr1/xyz,
+    730 in all; then `--batch-out-of-map` frames of other places, by default as many as the count needs
+    beyond the 730): queries/s of the command's own summary, wall seconds of the whole command (Ray
+    start-up included), localized counts among the in-map and the out-of-map queries, and a sanity check
+    of the two outputs: the same number of rows, and the queries both answered whose matches (frame ids,
+    in order) or status differ (tests/cluster requires them equal; this only counts).
 
 Prints one JSON object (also `--out`), with the load average before and after: the machine is shared.
 """
@@ -41,6 +47,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
+from batch_query_set import write_query_set  # noqa: E402
 from latency_stats import percentiles  # noqa: E402
 
 NAMESPACE = "PLACEREC_LOOPBACK_NAMESPACE"
@@ -177,7 +184,7 @@ def measure(url: str, bodies: list[dict], clients: int, duration: float, sequent
     }
 
 
-def run_batch(cmd: list[str]) -> dict:
+def run_batch(cmd: list[str], out: Path, in_map: int) -> dict:
     t = time.perf_counter()
     done = subprocess.run(
         [*cli(), "batch", *cmd, "--no-progress", "--json"],
@@ -190,8 +197,11 @@ def run_batch(cmd: list[str]) -> dict:
     if done.returncode not in (0, 1):
         raise RuntimeError(done.stderr[-3000:])
     summary = json.loads(done.stdout.strip().splitlines()[-1])
+    lines = read_lines(out)
     return {
         "queries": summary["queries"],
+        "localized_in_map": sum(ln.get("status") == "LOCALIZED" for ln in lines if ln["index"] < in_map),
+        "localized_out_of_map": sum(ln.get("status") == "LOCALIZED" for ln in lines if ln["index"] >= in_map),
         "queries_per_s": summary["queries_per_s"],
         "pipeline_s": summary["seconds"],
         "command_wall_s": round(wall, 1),
@@ -200,12 +210,50 @@ def run_batch(cmd: list[str]) -> dict:
     }
 
 
+def read_lines(path: Path) -> list[dict]:
+    with path.open(encoding="utf-8") as handle:
+        return [json.loads(line) for line in handle if line.strip()]
+
+
+def agreement(plain: Path, ray: Path) -> dict:
+    """Rows of each output, and among the queries both answered, how many differ in matches or status."""
+    a = {ln["index"]: ln for ln in read_lines(plain)}
+    b = {ln["index"]: ln for ln in read_lines(ray)}
+    both = [i for i in a if i in b and "error" not in a[i] and "error" not in b[i]]
+
+    def ids(line: dict) -> list[str]:
+        return [m["frame_id"] for m in line.get("matches", [])]
+
+    def brief(line: dict) -> dict:
+        return {k: line.get(k) for k in ("status", "reasons", "inliers", "pose_candidate")}
+
+    differ = [i for i in both if ids(a[i]) != ids(b[i]) or a[i]["status"] != b[i]["status"]]
+    return {
+        "rows_plain": len(a),
+        "rows_ray": len(b),
+        "same_row_count": len(a) == len(b),
+        "both_answered": len(both),
+        "match_disagreements": sum(ids(a[i]) != ids(b[i]) for i in both),
+        "status_disagreements": sum(a[i]["status"] != b[i]["status"] for i in both),
+        "first_disagreements": [
+            {"index": i, "frame_id": a[i]["frame_id"], "plain": brief(a[i]), "ray": brief(b[i])}
+            for i in differ[:5]
+        ],
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=20.0)
     parser.add_argument("--clients", type=int, default=4)
     parser.add_argument("--sequential", type=int, default=20)
-    parser.add_argument("--batch-queries", type=int, default=720)
+    parser.add_argument("--batch-queries", type=int, default=1000)
+    parser.add_argument(
+        "--batch-out-of-map",
+        type=int,
+        default=None,
+        help="of them, frames of other places (default: beyond 730)",
+    )
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
     if os.environ.get(NAMESPACE) != "1":
@@ -248,25 +296,24 @@ def main() -> None:
         env=env(),
     )
     bodies = query_bodies(36)
+    t = time.perf_counter()
+    queries = write_query_set(work / "queries", args.batch_queries, args.batch_out_of_map)
+    report["batch_queries"] = {
+        "in_map": queries.in_map,
+        "out_of_map": queries.out_of_map,
+        "parts": dict(queries.parts),
+        "written_s": round(time.perf_counter() - t, 1),
+        "mib": round(sum(f.stat().st_size for f in queries.folder.iterdir()) / 2**20, 1),
+    }
     common = ["--store", str(store), "--model-dir", str(model), "--host", "127.0.0.1", "--http-port", "0"]
     serving = {}
     process, url, grpc_addr = start([*common, "--grpc-port", "0"], work / "plain.log", want_grpc=True)
     try:
         serving["plain"] = measure(url, bodies, args.clients, args.duration, args.sequential)
         report["batch_plain"] = run_batch(
-            [
-                str(SEQUENCE),
-                "--map",
-                "desk",
-                "--source",
-                "tum",
-                "--limit",
-                str(args.batch_queries),
-                "--url",
-                grpc_addr,
-                "--out",
-                str(work / "plain.jsonl"),
-            ]
+            [str(queries.folder), "--map", "desk", "--url", grpc_addr, "--out", str(work / "plain.jsonl")],
+            work / "plain.jsonl",
+            queries.in_map,
         )
     finally:
         stop(process)
@@ -288,13 +335,9 @@ def main() -> None:
     report["serving"] = serving
     report["batch_ray"] = run_batch(
         [
-            str(SEQUENCE),
+            str(queries.folder),
             "--map",
             "desk",
-            "--source",
-            "tum",
-            "--limit",
-            str(args.batch_queries),
             "--engine",
             "ray",
             "--actors",
@@ -305,8 +348,11 @@ def main() -> None:
             str(model),
             "--out",
             str(work / "ray.jsonl"),
-        ]
+        ],
+        work / "ray.jsonl",
+        queries.in_map,
     )
+    report["batch_agreement"] = agreement(work / "plain.jsonl", work / "ray.jsonl")
     report["load_after"] = os.getloadavg()
     text = json.dumps(report, indent=1)
     print(text)
