@@ -8,7 +8,7 @@ with None, the app builds one in its lifespan (on a worker thread, so /healthz a
 from __future__ import annotations
 
 import logging
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Iterable
 from concurrent.futures import Executor, ThreadPoolExecutor
 from contextlib import asynccontextmanager
 
@@ -47,6 +47,27 @@ server has API keys; `X-Request-ID` is echoed (or generated) and appears in the 
 """
 
 
+def prepare_routes(routes: Iterable[object]) -> int:
+    """Build now what FastAPI (0.137+) builds on the first request routed into an included router.
+
+    That first request otherwise pays for every route of the router (73 ms for ours, measured in process
+    at load average 4.5 on the 2-core host): the first localize or viewer read after a start. FastAPI has no public call for it, so
+    this uses the routers' own builders where they exist (`effective_candidates`), and is a no-op on
+    versions without them. Returns the number of included routers prepared.
+    """
+    prepared = 0
+    for route in routes:
+        build = getattr(route, "effective_candidates", None)
+        if not callable(build):
+            continue
+        children = build()
+        low_priority = getattr(route, "effective_low_priority_routes", None)
+        if callable(low_priority):
+            low_priority()
+        prepared += 1 + prepare_routes(children)
+    return prepared
+
+
 def create_app(
     recognizer: Recognizer | None, settings: Settings, *, executor: Executor | None = None
 ) -> FastAPI:
@@ -79,6 +100,7 @@ def create_app(
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        prepare_routes(app.router.routes)
         if ctx.recognizer is None:
             try:
                 ctx.recognizer = await anyio.to_thread.run_sync(lambda: Recognizer.open(settings, metrics))

@@ -417,3 +417,17 @@ def test_frame_ids_with_slashes_work_in_paths(client) -> None:
     assert put.status_code == 200 and put.json()["frames"][0]["frame_id"] == "depth/2.png"
     assert client.delete(f"/v1/maps/tum/frames/{fid}").status_code == 200
     _problem(client.get(f"/v1/maps/tum/frames/{fid}"), 404, "frame_id")
+
+
+def test_the_routers_are_prepared_at_start_up_not_by_the_first_request(make_app) -> None:
+    """FastAPI 0.137+ builds an included router's routes lazily; the app's lifespan builds them all."""
+    from service.rest.app import prepare_routes
+
+    client = make_app()
+    included = [r for r in client.app.router.routes if hasattr(r, "effective_candidates")]
+    if not included:
+        pytest.skip("this FastAPI builds its routes eagerly (no included-router builders)")
+    for router in included:  # built by the lifespan for the current routes
+        assert router._effective_candidates_version == router.original_router._get_routes_version()
+    assert prepare_routes(client.app.router.routes) >= len(included)
+    assert client.get("/v1/maps").status_code == 200
