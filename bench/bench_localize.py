@@ -18,7 +18,7 @@ JPEG, base64 JSON), top_n = `--top-n` (20):
   * ingestion: `--ingest-frames` real frames (ICL-NUIM living room) POSTed `--batch` per request into
     another map: frames/s and the server's milliseconds per frame and stage.
 
-The model is `--model-dir`, else the shipped cpu model, else the `cpu` variant exported with random
+The model is `--model-dir`, else the shipped model, else the `cpu` variant exported with random
 weights into a temporary folder (same graphs and shapes, hence the same cost; the scores mean nothing).
 Prints one JSON object (also written to `--out`).
 """
@@ -47,6 +47,8 @@ from latency_stats import percentiles, target_stage_sums  # noqa: E402
 from synthetic_map import append_synthetic_frames  # noqa: E402
 from wire_frames import frame_body, query_of  # noqa: E402
 
+from service.settings import shipped_model_dir  # noqa: E402
+
 MAP = "bench"
 DATA = ROOT / ".." / "shared" / "data"
 QUERY_SEQUENCE = ("tum", DATA / "tum" / "rgbd_dataset_freiburg1_xyz_first10")
@@ -70,9 +72,9 @@ def model_folder(arg: str | None, tmp: Path) -> tuple[Path, str]:
     """The model to serve and where it came from."""
     if arg:
         return Path(arg), "given"
-    shipped = ROOT / "model" / "weights" / "cpu"
+    shipped = shipped_model_dir()
     if (shipped / "encoder.onnx").is_file():
-        return shipped, "shipped cpu model"
+        return shipped, f"shipped model ({shipped.name})"
     out = tmp / "cpu-random"
     cmd = [*server_process.placerec_cli(), "export", "--variant", "cpu", "--random-init", "--seed", "0"]
     subprocess.run([*cmd, "--out", str(out)], check=True, env=server_process.quiet_env(), capture_output=True)

@@ -14,7 +14,7 @@ depth 16-bit PNG, colour JPEG) over `Localize`, with top_n = `--top-n` (20):
   * ingestion: `--ingest-frames` real frames streamed over IngestFrames (`--per-message` per message)
     into another map: frames/s and the server's per-stage milliseconds per frame.
 
-The model is `--model-dir`, else the shipped cpu model, else the `cpu` variant exported with random
+The model is `--model-dir`, else the shipped model, else the `cpu` variant exported with random
 weights into a temporary folder (same graphs and shapes, so the same cost). Prints a table and one JSON
 object (also written to `--out`). The server runs with `--threads` (1) ONNX threads per inference and
 `--workers` (2) recognizer threads, each numeric library limited to one thread.
@@ -47,6 +47,7 @@ from proto.placerec.v1 import placerec_pb2 as pb  # noqa: E402
 from service.cli.batch_inputs import from_source  # noqa: E402
 from service.grpc.client import connect  # noqa: E402
 from service.grpc.frame_messages import frame_to_proto  # noqa: E402
+from service.settings import shipped_model_dir  # noqa: E402
 
 MAP = "bench"
 QUERY_SEQUENCE = ROOT / ".." / "shared" / "data" / "tum" / "rgbd_dataset_freiburg1_xyz_first10"
@@ -57,9 +58,9 @@ def model_folder(arg: str | None, tmp: Path, env: dict[str, str]) -> tuple[Path,
     """The model to serve and where it came from."""
     if arg:
         return Path(arg), "given"
-    shipped = ROOT / "model" / "weights" / "cpu"
+    shipped = shipped_model_dir()
     if shipped.is_dir():
-        return shipped, "shipped cpu model"
+        return shipped, f"shipped model ({shipped.name})"
     out = tmp / "cpu-random"
     cmd = [sys.executable, "-m", "service.cli.app", "export", "--variant", "cpu", "--random-init"]
     subprocess.run(

@@ -36,6 +36,7 @@ from model.geometry.registration.keypoint_pose import KeypointCandidate, verify_
 from model.geometry.registration.keypoints import frame_keypoints  # noqa: E402
 from model.geometry.registration.rigid import pose_error, rotation_angle_deg  # noqa: E402
 from model.localization import read_localization  # noqa: E402
+from service.settings import shipped_model_dir  # noqa: E402
 
 DATA = Path(os.environ.get("PLACEREC_SHARED_DATA", ROOT / ".." / "shared" / "data"))
 SEQUENCES = {
@@ -117,7 +118,7 @@ def bench_sequence(path: Path, queries: int, model_dir: Path) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--queries", type=int, default=40, help="Queries per sequence.")
-    parser.add_argument("--model-dir", type=Path, default=ROOT / "model" / "weights" / "cpu")
+    parser.add_argument("--model-dir", type=Path, default=shipped_model_dir())
     args = parser.parse_args()
     import cv2
 

@@ -4,7 +4,7 @@
 #     -v "$PWD/keys:/run/secrets/placerec_keys:ro" -e PLACEREC_API_KEY_FILE=/run/secrets/placerec_keys placerec
 # The image binds 0.0.0.0 and so fails closed: it refuses to start without API keys (a key file with
 # `KEY SCOPE...` lines, docs/operations.md), unless told `-e PLACEREC_AUTH=off` for a trusted network.
-# The shipped model (model/weights/cpu) is copied to /opt/placerec/model; mount another model folder
+# The shipped model (model/weights/cpu_fast, service.settings.SHIPPED_MODEL) is copied to /opt/placerec/model; mount another model folder
 # there (or set PLACEREC_MODEL_DIR) to serve a different one.
 
 FROM python:3.11-slim AS build
@@ -27,7 +27,7 @@ RUN useradd --create-home --uid 10001 --shell /usr/sbin/nologin placerec \
     && mkdir -p /data /opt/placerec \
     && chown placerec:placerec /data
 COPY --from=build /install /usr/local
-COPY model/weights/cpu /opt/placerec/model
+COPY model/weights/cpu_fast /opt/placerec/model
 ENV PLACEREC_STORE=/data \
     PLACEREC_MODEL_DIR=/opt/placerec/model \
     PLACEREC_HOST=0.0.0.0 \

@@ -23,7 +23,7 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 #: The model folder `placerec serve` runs by default (model/weights/<name>). The previous one,
 #: model/weights/cpu, stays shipped: cpu_fast's weights come from its checkpoint, and maps ingested with
 #: it are served with `--model-dir model/weights/cpu` until they are re-ingested (docs/model_card.md).
-SHIPPED_MODEL = "cpu"
+SHIPPED_MODEL = "cpu_fast"
 
 
 def shipped_model_dir() -> Path:

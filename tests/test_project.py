@@ -66,7 +66,7 @@ def _tracked(*paths: str) -> list[str]:
 def test_the_package_tracks_no_experiment_files() -> None:
     """Logs, images and scratch scripts belong in experiments/: model/ is installed and copied into the image."""
     tracked = _tracked("model/")
-    assert any(p.startswith("model/weights/cpu/") for p in tracked)
+    assert any(p.startswith("model/weights/cpu_fast/") for p in tracked)
     logs = [p for p in tracked if p.endswith((".log", ".jsonl"))]
     images = [p for p in tracked if p.lower().endswith((".png", ".jpg", ".jpeg", ".gif", ".svg", ".webp"))]
     scripts = [p for p in tracked if p.startswith("model/weights/") and p.endswith(".py")]

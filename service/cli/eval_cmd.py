@@ -1,4 +1,4 @@
-"""``placerec eval``: Recall@K of a checkpoint (default: the shipped model/weights/cpu) on a dataset's
+"""``placerec eval``: Recall@K of a checkpoint (default: the shipped model's) on a dataset's
 test split, global retrieval vs reranked, beside the geometric and attention baselines.
 
 torch and the evaluation package are imported inside the command. Bad input exits with code 2.
@@ -14,12 +14,13 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 
 from service.cli.ranking_options import GlobalWeight, ranking_config
+from service.settings import shipped_model_dir
 
 if TYPE_CHECKING:
     from model.ranking import RankingConfig
 
-#: The shipped checkpoint (written by `placerec export --checkpoint CKPT --out model/weights/cpu`).
-DEFAULT_CHECKPOINT = Path(__file__).resolve().parents[2] / "model" / "weights" / "cpu" / "checkpoint.pt"
+#: The shipped model's checkpoint (model/weights/<service.settings.SHIPPED_MODEL>/checkpoint.pt).
+DEFAULT_CHECKPOINT = shipped_model_dir() / "checkpoint.pt"
 
 
 def _fail(error: Exception) -> typer.Exit:
@@ -119,7 +120,7 @@ def evaluate(
         typer.Option("--data", help="Dataset folder whose --split scenes are queried (repeatable)."),
     ] = None,
     checkpoint: Annotated[
-        Path, typer.Option(help="Checkpoint (default: the shipped model/weights/cpu).")
+        Path, typer.Option(help="Checkpoint (default: the shipped model's).")
     ] = DEFAULT_CHECKPOINT,
     split: Annotated[str, typer.Option(help="Split of --data that is evaluated.")] = "test",
     distractors: Annotated[

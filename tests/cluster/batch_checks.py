@@ -30,7 +30,7 @@ def job(tmp_path_factory, shared_data: Path) -> tuple[Path, Path, Path]:
 
     model = shipped_model_dir()
     if not (model / "encoder.onnx").is_file():
-        pytest.skip("the shipped model (model/weights/cpu) is not present")
+        pytest.skip("the shipped model (model/weights/cpu_fast) is not present")
     store = tmp_path_factory.mktemp("ray-batch") / "store"
     sequence = shared_data / SEQUENCE
     subprocess.run(

@@ -31,7 +31,7 @@ def model() -> Path:
 
     path = shipped_model_dir()
     if not (path / "encoder.onnx").is_file():
-        pytest.skip("the shipped model (model/weights/cpu) is not present")
+        pytest.skip("the shipped model (model/weights/cpu_fast) is not present")
     return path
 
 

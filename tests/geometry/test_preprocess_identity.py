@@ -393,13 +393,15 @@ for name in t.SYNTHETIC_CASES:
 np.savez(sys.argv[3], **out)
 """
 
-SERVED_MODEL = shipped_model_dir()  # the model the service runs by default
+# A shipped model whose input is the reference cases' (the default PreprocessConfig: 3000 points); the
+# served cpu_fast model takes 1500.
+SERVED_MODEL = shipped_model_dir().parent / "cpu"
 
 
 @pytest.mark.slow
 @pytest.mark.skipif(
     not (SERVED_MODEL / "encoder.onnx").exists(),
-    reason="the shipped model (model/weights/cpu) is not present",
+    reason="the shipped model model/weights/cpu is not present",
 )
 def test_the_numpy_path_in_a_fresh_process_matches_the_reference_and_the_compiled_path(
     tmp_path: Path,

@@ -239,20 +239,24 @@ def test_bad_centres(runtime: ModelRuntime, query, candidates, error: str, match
 
 
 def test_the_shipped_model_reads_narrow_tables_and_embeds_as_with_full_ones(frames) -> None:
-    # The shipped encoder graph takes the kNN prefixes its reducers read (16 of the 98 level-0
-    # neighbours), exported from the checkpoint trained on full tables: same embedding either way.
+    # The shipped encoder graph takes the kNN prefixes its reducers read (8 of the 98 level-0
+    # neighbours for cpu_fast), exported from a checkpoint of full tables: same embedding either way.
     from service.settings import shipped_model_dir
 
     path = shipped_model_dir()
     if not (path / "encoder.onnx").is_file():
         pytest.skip(f"no shipped model at {path}")
     shipped = ModelRuntime.from_dir(path)
-    cfg = get_variant("cpu")
+    cfg = get_variant(shipped.model_name)
     assert shipped.table_widths == cfg.encoder.table_widths(cfg.preprocess.pyramid)
-    assert shipped.table_widths.edges[0] == 16 and shipped.table_widths.self_edges[1] == 16
+    width, level0 = cfg.encoder.reducer_neighbours[0], cfg.preprocess.pyramid.sizes[0]
+    assert width is not None and shipped.table_widths.edges[0] == width < cfg.preprocess.pyramid.knn[0]
     full = preprocess_frame(frames[0], shipped.preprocess_config)
     narrow = served(shipped, frames[0])
-    assert narrow.edges[0].shape == (800, 16) and full.edges[0].shape == (800, 98)
+    assert narrow.edges[0].shape == (level0, width) and full.edges[0].shape == (
+        level0,
+        cfg.preprocess.pyramid.knn[0],
+    )
     a, b = shipped.embed(narrow), shipped.embed(full)
     for x, y in zip(a, b, strict=True):
         np.testing.assert_array_equal(x, y)

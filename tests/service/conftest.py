@@ -76,7 +76,7 @@ def shipped_model_dir() -> Path | None:
 def trained_model(shipped_model_dir: Path | None) -> Path:
     """The shipped model's folder, or skip: tests whose outcome depends on trained weights."""
     if shipped_model_dir is None:
-        pytest.skip("the shipped model (model/weights/cpu encoder.onnx + reranker.onnx) is not present")
+        pytest.skip("the shipped model (model/weights/cpu_fast encoder.onnx + reranker.onnx) is not present")
     return shipped_model_dir
 
 
