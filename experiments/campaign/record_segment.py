@@ -1,12 +1,14 @@
 """Append a finished segment of the campaign run to manifest.json, from the run's log.jsonl.
 
     python experiments/campaign/record_segment.py RUN_DIR --start ISO --stop ISO --code COMMIT [--note TEXT]
+        [--suffix _run2]
 
 A segment is the log between its `start`/`resume` event and the end (or the last event, for a killed one).
 Recorded: start / stop (UTC, as given), the code commit it ran, steps before and after, the training time
 (the run's elapsed_s) at both ends, its validations (the selection scene's R@1 per threshold and order),
 the best selection metric so far and how it ended (budget, early stop, finished, killed). The log and the
-curve are copied beside the manifest (log.jsonl, val_curve.png), so `placerec train-curve` can redraw it.
+curve are copied beside the manifest (log.jsonl, val_curve.png; log_run2.jsonl, val_curve_run2.png with
+--suffix _run2, for a segment of another run folder), so `placerec train-curve` can redraw it.
 """
 
 from __future__ import annotations
@@ -38,6 +40,9 @@ def main() -> None:
     parser.add_argument("--stop", required=True)
     parser.add_argument("--code", required=True)
     parser.add_argument("--note", default="")
+    parser.add_argument(
+        "--suffix", default="", help="Copy the log / curve as log{SUFFIX}.jsonl (another run)."
+    )
     args = parser.parse_args()
     events = RunLog(args.run / "log.jsonl").read()
     begins = [i for i, e in enumerate(events) if e["event"] in ("start", "resume")]
@@ -51,6 +56,7 @@ def main() -> None:
     first = seg[0]
     entry = {
         "segment": None,
+        "run": str(args.run),
         "start_utc": args.start,
         "stop_utc": args.stop,
         "code_commit": args.code,
@@ -83,8 +89,9 @@ def main() -> None:
     entry["segment"] = len(manifest["segments"]) + 1
     manifest["segments"].append(entry)
     manifest_path.write_text(json.dumps(manifest, indent=1) + "\n")
-    shutil.copyfile(args.run / "log.jsonl", HERE / "log.jsonl")
-    plot_validation_curve(RunLog(HERE / "log.jsonl"), HERE / "val_curve.png")
+    log_copy = HERE / f"log{args.suffix}.jsonl"
+    shutil.copyfile(args.run / "log.jsonl", log_copy)
+    plot_validation_curve(RunLog(log_copy), HERE / f"val_curve{args.suffix}.png")
     print(json.dumps(entry, indent=1))
 
 
