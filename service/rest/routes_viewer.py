@@ -103,8 +103,9 @@ async def map_cloud(
 ) -> Response:
     """A subsampled cloud of the map's stored points, in map coordinates (binary, see the 200 response).
 
-    The points come from at most 32 frames spread evenly along the trajectory, each
-    giving an even share of its stored points; the same version and budget give the same points.
+    The points come from at most 32 frames, one from each equal run of the trajectory (the one whose
+    record key hashes least, so a commit changes about one pick), each giving an even share of its
+    stored points; the same version and budget give the same points.
     """
     authorize(request, map_id, "read")
     recognizer = ctx.require_recognizer()
