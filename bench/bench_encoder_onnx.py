@@ -2,6 +2,7 @@
 
     python bench/bench_encoder_onnx.py [--variants cpu cpu_fast paper] [--threads 1 2] [--repeats 20] [--models DIR]
     python bench/bench_encoder_onnx.py --model-dir model/weights/cpu_fast --threads 1    # a model folder
+    python bench/bench_encoder_onnx.py --model-dir model/weights/cpu_fast --threads 1 --batch 1 4 8   # batching
     python bench/bench_encoder_onnx.py --variants cpu --session-options [--rounds 6]
 
 For each variant: exports a randomly initialised model folder (model.export.export_model_dir; reused
@@ -56,14 +57,20 @@ def model_folder(variant: str, root: Path) -> Path:
     return export_model_dir(model, root / variant, trained=False, verify=False)
 
 
-def time_embed(runtime: ModelRuntime, frame: object, repeats: int, warmup: int = 3) -> list[float]:
-    """Milliseconds of `repeats` embed() calls after `warmup` untimed ones."""
+def time_embed(
+    runtime: ModelRuntime, frame: object, repeats: int, warmup: int = 3, batch: int = 1
+) -> list[float]:
+    """Milliseconds per frame of `repeats` embed() calls (embed_batch of `batch` copies when batch > 1)
+    after `warmup` untimed ones."""
     times = []
     for i in range(warmup + repeats):
         start = time.perf_counter()
-        runtime.embed(frame)  # type: ignore[arg-type]
+        if batch == 1:
+            runtime.embed(frame)  # type: ignore[arg-type]
+        else:
+            runtime.embed_batch([frame] * batch)  # type: ignore[list-item]
         if i >= warmup:
-            times.append((time.perf_counter() - start) * 1e3)
+            times.append((time.perf_counter() - start) * 1e3 / batch)
     return times
 
 
@@ -149,6 +156,9 @@ def main() -> None:
     parser.add_argument("--model-dir", nargs="+", type=Path, default=None, help="Model folders to time.")
     parser.add_argument("--threads", nargs="+", type=int, default=[1, 2])
     parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument(
+        "--batch", nargs="+", type=int, default=[1], help="Frames per run (embed_batch; ms per frame)."
+    )
     parser.add_argument("--profile-runs", type=int, default=10)
     parser.add_argument("--top", type=int, default=8)
     parser.add_argument("--models", type=Path, default=None, help="Folder to keep the exported models in.")
@@ -176,12 +186,16 @@ def main() -> None:
                 compare_sessions(folder / "encoder.onnx", feed, args.rounds, args.repeats)
                 continue
             for threads in args.threads:
-                runtime = ModelRuntime.from_dir(folder, RuntimeConfig(intra_op_threads=threads))
-                times = time_embed(runtime, frame, args.repeats)
-                print(
-                    f"{variant:<8} threads={threads}  median {statistics.median(times):7.1f} ms  "
-                    f"min {min(times):7.1f} ms  (load {os.getloadavg()[0]:.1f})"
-                )
+                for batch in args.batch:
+                    runtime = ModelRuntime.from_dir(
+                        folder, RuntimeConfig(intra_op_threads=threads, max_batch=max(args.batch))
+                    )
+                    times = time_embed(runtime, frame, args.repeats, batch=batch)
+                    per = "" if batch == 1 else f" batch={batch} per frame"
+                    print(
+                        f"{variant:<8} threads={threads}{per}  median {statistics.median(times):7.1f} ms  "
+                        f"min {min(times):7.1f} ms  (load {os.getloadavg()[0]:.1f})"
+                    )
             by_op, by_stage, total = profile(folder / "encoder.onnx", feed, args.profile_runs)
             per = 1e-3  # microseconds -> milliseconds
             print(f"  profile, 1 thread: kernels {total * per:.1f} ms per frame")
