@@ -1,6 +1,7 @@
 """``placerec batch``: localize a file or folder of query frames against a running server, over gRPC.
 
     placerec batch --url 127.0.0.1:50051 --map office queries.jsonl --out results.jsonl
+    placerec batch --url 127.0.0.1:50051 --map office queries.parquet --out results.jsonl
     placerec batch --url 127.0.0.1:50051 --map office --source tum data/rgbd_dataset_freiburg1_rpy \\
         --stride 10 --out results.jsonl --json
 
@@ -110,7 +111,8 @@ def batch(
     path: Annotated[
         Path,
         typer.Argument(
-            help="A .json/.jsonl frame file, a folder of them, or (with --source) a dataset folder."
+            help="A .json/.jsonl frame file or a folder of them, a .parquet query table or a folder of "
+            "them, or (with --source) a dataset folder."
         ),
     ],
     map_id: Annotated[str, typer.Option("--map", help="Map to localize in.")],
@@ -180,13 +182,13 @@ def batch(
     import grpc
 
     from proto.placerec.v1 import placerec_pb2 as pb
-    from service.cli.batch_inputs import BatchInputError, from_files, from_source
+    from service.cli.batch_inputs import BatchInputError, from_path, from_source
     from service.grpc.client import connect
     from service.grpc.frame_messages import frame_to_proto
     from service.grpc.result_messages import localize_response_dict
 
     try:
-        queries = from_source(source, path, stride=stride, limit=limit) if source else from_files(path)
+        queries = from_source(source, path, stride=stride, limit=limit) if source else from_path(path)
     except BatchInputError as exc:
         _fail(str(exc), EXIT_BAD_INPUT, as_json)
 

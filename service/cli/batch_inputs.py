@@ -11,6 +11,16 @@ A ``.jsonl`` file has one frame object per line; a ``.json`` file holds one fram
 or ``{"frames": [...]}`` (an ingest body). A folder means every ``*.json`` / ``*.jsonl`` file in it, by
 name. A `pose` in a frame is not sent (queries have none) but is kept as the known pose of the query.
 
+A Parquet table (a ``.parquet`` file, or a folder of them read by name) holds one frame per row, with the
+columns of `PARQUET_SCHEMA`: the same fields, the images as raw encoded bytes (not base64):
+
+    frame_id string, color binary (JPEG/PNG, optional), depth binary (16-bit PNG), depth_scale double,
+    fx, fy, cx, cy double, width, height int32 (optional), pose list<double> of 16 (optional, the known
+    camera->map pose), timestamp double (optional)
+
+Columns not listed are ignored; a missing required column or one of the wrong type is a BatchInputError
+naming it (`check_parquet_schema`), before any frame is read.
+
 Dataset folders (``--source tum|7scenes|redwood|scannet|arkit``) are read with `model.data.sources` and
 re-encoded for the wire: depth as a 16-bit PNG (lossless), colour as JPEG quality 95.
 """
@@ -27,6 +37,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pyarrow as pa
 
 from service.frames import FrameInput
 
@@ -163,6 +174,143 @@ def from_files(path: Path) -> QueryInput:
             yield from _file_frames(f)
 
     return QueryInput(count, frames())
+
+
+# The Parquet form of the REST frame (one row per frame); required columns must be present.
+PARQUET_SCHEMA = pa.schema(
+    [
+        pa.field("frame_id", pa.string(), nullable=False),
+        pa.field("color", pa.binary()),
+        pa.field("depth", pa.binary(), nullable=False),
+        pa.field("depth_scale", pa.float64(), nullable=False),
+        pa.field("fx", pa.float64(), nullable=False),
+        pa.field("fy", pa.float64(), nullable=False),
+        pa.field("cx", pa.float64(), nullable=False),
+        pa.field("cy", pa.float64(), nullable=False),
+        pa.field("width", pa.int32()),
+        pa.field("height", pa.int32()),
+        pa.field("pose", pa.list_(pa.float64(), 16)),
+        pa.field("timestamp", pa.float64()),
+    ]
+)
+_PARQUET_REQUIRED = tuple(f.name for f in PARQUET_SCHEMA if not f.nullable)
+
+
+def _type_fits(wanted: pa.DataType, got: pa.DataType) -> bool:
+    """Whether a column of type `got` reads as `wanted` without loss of meaning (any width of number,
+    string or large_string, binary or large_binary, a fixed or variable list of numbers for the pose)."""
+    if pa.types.is_string(wanted):
+        return pa.types.is_string(got) or pa.types.is_large_string(got)
+    if pa.types.is_binary(wanted):
+        return pa.types.is_binary(got) or pa.types.is_large_binary(got)
+    if pa.types.is_floating(wanted):
+        return pa.types.is_floating(got) or pa.types.is_integer(got)
+    if pa.types.is_integer(wanted):
+        return pa.types.is_integer(got)
+    if pa.types.is_list(wanted) or pa.types.is_fixed_size_list(wanted):
+        lists = pa.types.is_list(got) or pa.types.is_fixed_size_list(got) or pa.types.is_large_list(got)
+        return lists and (pa.types.is_floating(got.value_type) or pa.types.is_integer(got.value_type))
+    return got == wanted
+
+
+def check_parquet_schema(schema: pa.Schema, where: str) -> None:
+    """Raise BatchInputError naming the first missing required column or column of the wrong type."""
+    names = set(schema.names)
+    for name in _PARQUET_REQUIRED:
+        if name not in names:
+            needed = ", ".join(_PARQUET_REQUIRED)
+            raise BatchInputError(f"{where}: missing column {name!r} (a query table needs {needed})")
+    for wanted in PARQUET_SCHEMA:
+        if wanted.name in names and not _type_fits(wanted.type, schema.field(wanted.name).type):
+            raise BatchInputError(
+                f"{where}: column {wanted.name!r} is {schema.field(wanted.name).type}, expected {wanted.type}"
+            )
+
+
+def is_parquet(path: Path) -> bool:
+    """Whether PATH names a Parquet query table: a .parquet file, or a folder holding .parquet files."""
+    if path.is_dir():
+        return any(p.suffix == ".parquet" and p.is_file() for p in path.iterdir())
+    return path.suffix == ".parquet"
+
+
+def parquet_files(path: Path) -> list[Path]:
+    """The .parquet files of a table argument (a folder: its .parquet files by name), schemas checked."""
+    import pyarrow.parquet as pq
+
+    if path.is_dir():
+        files = sorted(p for p in path.iterdir() if p.suffix == ".parquet" and p.is_file())
+    elif path.is_file():
+        files = [path]
+    else:
+        raise BatchInputError(f"{path}: no such file or folder")
+    for f in files:
+        try:
+            schema = pq.read_schema(f)
+        except (OSError, pa.ArrowException) as exc:
+            raise BatchInputError(f"{f}: not a readable Parquet file ({exc})") from exc
+        check_parquet_schema(schema, str(f))
+    return files
+
+
+def frame_from_row(row: dict[str, Any], where: str) -> QueryFrame:
+    """One row of a query table (`PARQUET_SCHEMA`, as `Table.to_pylist` gives it) as a QueryFrame."""
+    for name in _PARQUET_REQUIRED:
+        if row.get(name) is None:
+            raise BatchInputError(f"{where}: {name} is null")
+    pose = row.get("pose")
+    if pose is not None and len(pose) != 16:
+        raise BatchInputError(f"{where}: pose has {len(pose)} numbers, expected 16")
+    width, height = row.get("width"), row.get("height")
+    frame = FrameInput(
+        frame_id=str(row["frame_id"]),
+        color=row.get("color") or None,
+        depth=row["depth"],
+        depth_scale=float(row["depth_scale"]),
+        intrinsics=tuple(float(row[k]) for k in ("fx", "fy", "cx", "cy")),
+        timestamp=None if row.get("timestamp") is None else float(row["timestamp"]),
+        image_size=None if width is None or height is None else (int(width), int(height)),
+    )
+    return QueryFrame(frame, None if pose is None else tuple(float(v) for v in pose))
+
+
+def _present_columns(schema: pa.Schema) -> list[str]:
+    return [f.name for f in PARQUET_SCHEMA if f.name in schema.names]
+
+
+def read_row_group(path: Path, row_group: int) -> tuple[pa.Table, int]:
+    """One row group of one table file (our columns only) and the file row number of its first row."""
+    import pyarrow.parquet as pq
+
+    handle = pq.ParquetFile(path)
+    first = sum(handle.metadata.row_group(g).num_rows for g in range(row_group))
+    return handle.read_row_group(row_group, columns=_present_columns(handle.schema_arrow)), first
+
+
+def parquet_rows(path: Path, row_group: int) -> list[QueryFrame]:
+    """The frames of one row group of one table file."""
+    table, first = read_row_group(path, row_group)
+    return [frame_from_row(row, f"{path}:row {first + k}") for k, row in enumerate(table.to_pylist())]
+
+
+def from_parquet(path: Path) -> QueryInput:
+    """Queries from a Parquet table (a file or a folder of them), in file then row order."""
+    import pyarrow.parquet as pq
+
+    files = parquet_files(path)
+    count = sum(pq.ParquetFile(f).metadata.num_rows for f in files)
+
+    def frames() -> Iterator[QueryFrame]:
+        for f in files:
+            for group in range(pq.ParquetFile(f).num_row_groups):
+                yield from parquet_rows(f, group)
+
+    return QueryInput(count, frames())
+
+
+def from_path(path: Path) -> QueryInput:
+    """Queries from PATH without --source: a Parquet table, else frame JSON files (picked by path)."""
+    return from_parquet(path) if is_parquet(path) else from_files(path)
 
 
 def encode_depth_png(depth: np.ndarray) -> bytes:

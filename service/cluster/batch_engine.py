@@ -1,6 +1,7 @@
 """`placerec batch --engine ray`: localize many queries on a Ray Data pipeline against the map store.
 
-    read   (Ray tasks)        query i -> its frame (a dataset reader, or a line of a frame file), encoded
+    read   (Ray tasks)        query i -> its frame (a dataset reader, a line of a frame file, or a row of a
+                              Parquet query table, read by the plain batch's reader), encoded
                               for the wire exactly as the plain `placerec batch` sends it
     answer (an actor pool)    each actor holds a `Recognizer`: the ONNX sessions and the map's view, opened
                               once; decode -> preprocess -> embed -> search -> rerank -> pose, the same
@@ -93,13 +94,24 @@ def resume_point(out: Path, job: BatchJob) -> int:
 
 def query_refs(job: BatchJob) -> list[dict[str, Any]]:
     """One small row per query (where to read it), in input order; raises BatchInputError."""
-    from service.cli.batch_inputs import BatchInputError, frame_files, from_source
+    from service.cli.batch_inputs import BatchInputError, frame_files, from_source, is_parquet, parquet_files
 
     path = Path(job.path)
     if job.source:
         count = from_source(job.source, path, stride=job.stride, limit=job.limit).count
         return [{"index": i, "file": "", "at": i * job.stride} for i in range(count)]
     rows: list[dict[str, Any]] = []
+    if is_parquet(path):  # `at`: the row's number in its file, in file then row order as the plain batch
+        import pyarrow.parquet as pq
+
+        for f in parquet_files(path):
+            rows.extend(
+                {"index": len(rows) + k, "file": str(f), "at": k}
+                for k in range(pq.ParquetFile(f).metadata.num_rows)
+            )
+        if not rows:
+            raise BatchInputError(f"{path}: no frames")
+        return rows
     for f in frame_files(path):
         if f.suffix == ".jsonl":
             offset = 0
@@ -134,6 +146,28 @@ def _dataset_query(source, index: int):  # -> QueryFrame
     return query_frame(source[index])
 
 
+@functools.lru_cache(maxsize=2)
+def _row_group(file: str, group: int):  # -> (pyarrow.Table, first row number)
+    """A decoded row group, kept per worker: one-row blocks of the same group then read it once."""
+    from service.cli.batch_inputs import read_row_group
+
+    return read_row_group(Path(file), group)
+
+
+def _parquet_query(file: str, at: int):  # -> QueryFrame
+    """Row `at` of a Parquet query table, converted as the single-process batch converts it."""
+    import pyarrow.parquet as pq
+
+    from service.cli.batch_inputs import frame_from_row
+
+    meta, group, first = pq.ParquetFile(file).metadata, 0, 0
+    while first + meta.row_group(group).num_rows <= at:
+        first += meta.row_group(group).num_rows
+        group += 1
+    table, _ = _row_group(file, group)
+    return frame_from_row(table.slice(at - first, 1).to_pylist()[0], f"{file}:row {at}")
+
+
 def read_queries(batch: dict[str, np.ndarray], job: BatchJob) -> dict[str, list]:
     """Ray Data task: rows {index, file, at} -> {index, frame_id, known_pose (JSON), frame (pickled)}."""
     from service.cli.batch_inputs import _json_frames, frame_from_json
@@ -145,7 +179,9 @@ def read_queries(batch: dict[str, np.ndarray], job: BatchJob) -> dict[str, list]
     else:
         queries = []
         for _, file, at in refs:
-            if file.endswith(".jsonl"):
+            if file.endswith(".parquet"):
+                queries.append(_parquet_query(file, at))
+            elif file.endswith(".jsonl"):
                 with open(file, "rb") as handle:
                     handle.seek(at)
                     queries.append(frame_from_json(json.loads(handle.readline()), f"{file}@{at}"))
