@@ -1,4 +1,4 @@
-"""``placerec batch``: localize a file or folder of query frames against a running server, over gRPC.
+"""``placerec batch``: localize frame files, a Parquet query table or a dataset folder over gRPC.
 
     placerec batch --url 127.0.0.1:50051 --map office queries.jsonl --out results.jsonl
     placerec batch --url 127.0.0.1:50051 --map office queries.parquet --out results.jsonl

@@ -1,4 +1,4 @@
-"""Query frames for `placerec batch`: from frame files (the REST frame JSON) or from a dataset folder.
+"""Query frames for `placerec batch`: frame files (the REST frame JSON), a Parquet table, a dataset folder.
 
 Frame files hold the REST API's frame objects, so a frame written for ``POST .../localize`` works here:
 

@@ -100,35 +100,28 @@ def query_refs(job: BatchJob) -> list[dict[str, Any]]:
     if job.source:
         count = from_source(job.source, path, stride=job.stride, limit=job.limit).count
         return [{"index": i, "file": "", "at": i * job.stride} for i in range(count)]
-    rows: list[dict[str, Any]] = []
-    if is_parquet(path):  # `at`: the row's number in its file, in file then row order as the plain batch
+    rows: list[tuple[str, int]] = []  # (file, where in it), in input order
+    if is_parquet(path):  # where: the row's number in its file (file, then row order, as the plain batch)
         import pyarrow.parquet as pq
 
         for f in parquet_files(path):
-            rows.extend(
-                {"index": len(rows) + k, "file": str(f), "at": k}
-                for k in range(pq.ParquetFile(f).metadata.num_rows)
-            )
-        if not rows:
-            raise BatchInputError(f"{path}: no frames")
-        return rows
-    for f in frame_files(path):
-        if f.suffix == ".jsonl":
-            offset = 0
-            with f.open("rb") as handle:
-                for raw in handle:
-                    if raw.strip():
-                        rows.append({"index": len(rows), "file": str(f), "at": offset})
-                    offset += len(raw)
-        else:
-            from service.cli.batch_inputs import _json_frames
+            rows.extend((str(f), k) for k in range(pq.ParquetFile(f).metadata.num_rows))
+    else:
+        from service.cli.batch_inputs import _json_frames
 
-            rows.extend(
-                {"index": len(rows) + k, "file": str(f), "at": k} for k in range(len(_json_frames(f)))
-            )
+        for f in frame_files(path):
+            if f.suffix == ".jsonl":  # where: the line's byte offset
+                offset = 0
+                with f.open("rb") as handle:
+                    for raw in handle:
+                        if raw.strip():
+                            rows.append((str(f), offset))
+                        offset += len(raw)
+            else:  # where: the frame's position in the file
+                rows.extend((str(f), k) for k in range(len(_json_frames(f))))
     if not rows:
         raise BatchInputError(f"{path}: no frames")
-    return rows
+    return [{"index": i, "file": file, "at": at} for i, (file, at) in enumerate(rows)]
 
 
 @functools.lru_cache(maxsize=4)
@@ -273,6 +266,8 @@ def run_pipeline(
                 sink.flush()
                 on_line(json.loads(text))
                 next_index += 1
+    if next_index != len(refs):  # a gap: never report a short output as a finished job
+        raise BatchEngineError(f"the pipeline returned lines up to query {next_index} of {len(refs)}")
     return len(refs), kept
 
 

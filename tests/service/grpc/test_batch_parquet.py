@@ -145,3 +145,36 @@ def test_a_table_without_a_required_column_or_of_a_wrong_type_exits_2_naming_it(
         assert done.returncode == 2, done.stderr
         error = json.loads(done.stdout)["error"]
         assert str(path) in error and expected in error
+
+
+def test_the_ray_engine_numbers_table_rows_and_json_frames_in_input_order(tmp_path: Path) -> None:
+    """Its read plan (Ray-free): one ref per query, numbered 0.. across files, rows and multi-frame files."""
+    from service.cluster.batch_engine import BatchJob, query_refs
+
+    row = {
+        "frame_id": "q",
+        "depth": b"png",
+        "depth_scale": 5000.0,
+        "fx": 1.0,
+        "fy": 1.0,
+        "cx": 0.5,
+        "cy": 0.5,
+    }
+    table = tmp_path / "table"
+    table.mkdir()
+    pq.write_table(pa.Table.from_pylist([row] * 3), table / "a.parquet", row_group_size=2)
+    pq.write_table(pa.Table.from_pylist([row] * 2), table / "b.parquet")
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    (frames / "a.json").write_text(json.dumps({"frames": [{"frame_id": "x"}, {"frame_id": "y"}]}))
+    (frames / "b.jsonl").write_text('{"frame_id": "z"}\n\n{"frame_id": "w"}\n')
+
+    def refs(path: Path) -> list[tuple[int, str, int]]:
+        job = BatchJob("m", str(path), None, 1, None, 0, 0, True, True)
+        return [(r["index"], Path(r["file"]).name, r["at"]) for r in query_refs(job)]
+
+    assert refs(table) == [(0, "a.parquet", 0), (1, "a.parquet", 1), (2, "a.parquet", 2)] + [
+        (3, "b.parquet", 0),
+        (4, "b.parquet", 1),
+    ]
+    assert refs(frames) == [(0, "a.json", 0), (1, "a.json", 1), (2, "b.jsonl", 0), (3, "b.jsonl", 19)]
