@@ -88,21 +88,26 @@ def test_ingest_localize_two_replicas_equal_plain(ray_server, sequence, model, t
         writers = {r.headers["x-placerec-replica"] for r in results}
         committed = time.monotonic()
 
-        # Every replica sees all six frames (the last commit) within the documented bound.
+        latest = max(r.json()["map_version"] for r in results)
+        queries = [query_of(frame_body(sequence[i])) for i in QUERY_FRAMES]
+
+        # Every replica answers queries from the last commit within the documented bound (the version a
+        # localize answer was computed on; /v1/maps/desk reads the store's newest manifest, which a
+        # replica can report before its refresher has swapped the serving view).
         seen: dict[str, int] = {}
         while time.monotonic() - committed < 2 * REFRESH_S + 3.0 + 30:
-            r = http.get("/v1/maps/desk")
-            seen[r.headers["x-placerec-replica"]] = r.json()["frame_count"]
-            if len(seen) == 2 and set(seen.values()) == {6}:
+            answer, replica = _localize(http, queries[0])
+            seen[replica] = answer["map_version"]
+            if len(seen) == 2 and set(seen.values()) == {latest}:
                 break
             time.sleep(0.05)
         visible_after = time.monotonic() - committed
-        assert len(seen) == 2 and set(seen.values()) == {6}, seen
+        assert len(seen) == 2 and set(seen.values()) == {latest}, (seen, latest)
         assert visible_after < 2 * REFRESH_S + 3.0, (
-            f"replicas saw the new version after {visible_after:.1f} s"
+            f"replicas answered from the new version after {visible_after:.1f} s"
         )
+        assert {http.get("/v1/maps/desk").json()["frame_count"] for _ in range(4)} == {6}
 
-        queries = [query_of(frame_body(sequence[i])) for i in QUERY_FRAMES]
         ray_answers, replicas = {}, set()
         deadline = time.monotonic() + 60
         while (len(replicas) < 2 or len(ray_answers) < len(queries)) and time.monotonic() < deadline:
