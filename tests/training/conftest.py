@@ -1,5 +1,5 @@
-"""A tiny synthetic dataset, built once per session with model.data.build (source synthetic), and a
-4-frame hand-made RGB-D sequence for the dense validation protocol."""
+"""A tiny synthetic dataset, built once per session with model.data.build (source synthetic), its frame
+table for the `test` variant, and a 4-frame hand-made RGB-D sequence for the dense validation protocol."""
 
 from __future__ import annotations
 
@@ -9,8 +9,10 @@ from pathlib import Path
 
 import pytest
 
-from model.data.build.config import BuildConfig
+from model.data.build.config import SPLITS, BuildConfig
 from model.data.build.pipeline import run
+from model.training.frame_table import DatasetSelection, FrameTable
+from model.variants import get_variant
 
 
 @pytest.fixture(scope="session")
@@ -29,6 +31,15 @@ def tiny_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
         )
     )
     return out
+
+
+@pytest.fixture(scope="module")
+def table(tiny_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> FrameTable:
+    """The tiny dataset's frames as the `test` variant trains on them (a pyramid cache per module)."""
+    cache = tmp_path_factory.mktemp("pyramids")
+    return FrameTable.load(
+        [DatasetSelection(tiny_dataset, SPLITS)], get_variant("test").preprocess.pyramid, cache, log=False
+    )
 
 
 def _build_kit():

@@ -19,10 +19,9 @@ from typer.testing import CliRunner
 
 from model.checkpoint import read_checkpoint, save_checkpoint
 from model.cscpr import CSCPRModel
-from model.data.build.config import SPLITS
 from model.training.augment import AugmentConfig
 from model.training.config import TrainConfig
-from model.training.frame_table import DatasetSelection, FrameTable
+from model.training.frame_table import FrameTable
 from model.training.mining import MiningConfig
 from model.training.run_log import RunLog
 from model.training.sampling import SamplingConfig
@@ -48,14 +47,6 @@ def room(tiny_room: Path) -> Path:
 def dense(room: Path, tmp_path_factory: pytest.TempPathFactory) -> DenseValidation:
     scene = DenseScene.build("room", "7scenes", room, VARIANT.preprocess, TINY_SPLIT)
     return DenseValidation((scene,), select="room")
-
-
-@pytest.fixture(scope="module")
-def table(tiny_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> FrameTable:
-    cache = tmp_path_factory.mktemp("pyramids")
-    return FrameTable.load(
-        [DatasetSelection(tiny_dataset, SPLITS)], VARIANT.preprocess.pyramid, cache, log=False
-    )
 
 
 def _cfg(**overrides: object) -> TrainConfig:
@@ -145,7 +136,9 @@ def test_a_killed_cli_run_resumes_from_its_last_checkpoint(
         # Wait for the second epoch's checkpoint, then kill without warning (no handler runs).
         while time.monotonic() < deadline:
             if proc.poll() is not None:
-                pytest.fail(f"the run exited ({proc.returncode}): {(tmp_path / 'stderr.txt').read_text()[-2000:]}")
+                pytest.fail(
+                    f"the run exited ({proc.returncode}): {(tmp_path / 'stderr.txt').read_text()[-2000:]}"
+                )
             state = out / "state.pt"
             if state.is_file():
                 saved = torch.load(state, weights_only=True)

@@ -12,12 +12,11 @@ import torch
 
 from model.checkpoint import load_model, read_checkpoint
 from model.cscpr import CSCPRModel
-from model.data.build.config import SPLITS
 from model.evaluation.recall import chance_recall
 from model.training.augment import AugmentConfig
 from model.training.config import RerankStageConfig, TrainConfig
 from model.training.embedding import embed_frames
-from model.training.frame_table import DatasetSelection, FrameTable
+from model.training.frame_table import FrameTable
 from model.training.losses import global_loss
 from model.training.mining import MiningConfig
 from model.training.run_log import RunLog
@@ -27,14 +26,6 @@ from model.training.validation import ValidationSet, validate
 from model.variants import get_variant
 
 VARIANT = get_variant("test")
-
-
-@pytest.fixture(scope="module")
-def table(tiny_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> FrameTable:
-    cache = tmp_path_factory.mktemp("pyramids")
-    return FrameTable.load(
-        [DatasetSelection(tiny_dataset, SPLITS)], VARIANT.preprocess.pyramid, cache, log=False
-    )
 
 
 def _cfg(**overrides: object) -> TrainConfig:
