@@ -11,11 +11,18 @@ it. The global score is the cosine of the L2-normalised descriptors, in [-1, 1];
 reranker measures worse than retrieval on the validation scene (service/retrieval_eval.py chooses it);
 the service then skips the reranker.
 
+``verified_first`` reorders after the pose stage, which verifies the first candidates of that order with
+RGB-D keypoints: "pose" lists first the candidate whose keypoints gave the pose (the most RANSAC
+inliers), "localized" does so only when the answer is LOCALIZED, "never" keeps the score order. Geometry
+measures overlap where the learned scores, among a dense map's near-duplicates, barely do
+(service/retrieval_eval.py measures and chooses it like the modes).
+
 numpy only: the service imports this module without torch.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import tempfile
@@ -27,22 +34,28 @@ import numpy as np
 
 RankingMode = Literal["local", "fused", "global"]
 MODES: tuple[str, ...] = ("local", "fused", "global")
+VerifiedFirst = Literal["never", "pose", "localized"]
+VERIFIED_FIRST: tuple[str, ...] = ("never", "pose", "localized")
 
 
 @dataclass(frozen=True)
 class RankingConfig:
     """mode: "local" (r_s), "fused" (global_weight * cosine + (1 - global_weight) * r_s) or "global" (cosine).
     global_weight: w of the fused score; the authors' clamp range [0.1, 0.9] is enforced, since a
-        weight outside it makes one of the two scores irrelevant (use another mode for that)."""
+        weight outside it makes one of the two scores irrelevant (use another mode for that).
+    verified_first: whether the keypoint-verified candidate moves to the front (module docstring)."""
 
     mode: RankingMode = "local"
     global_weight: float = 0.5
+    verified_first: VerifiedFirst = "never"
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ValueError(f"ranking mode must be one of {MODES}, got {self.mode!r}")
         if not 0.1 <= self.global_weight <= 0.9:
             raise ValueError(f"global_weight must be in [0.1, 0.9], got {self.global_weight}")
+        if self.verified_first not in VERIFIED_FIRST:
+            raise ValueError(f"verified_first must be one of {VERIFIED_FIRST}, got {self.verified_first!r}")
 
 
 def final_scores(global_cos: np.ndarray, local: np.ndarray, cfg: RankingConfig) -> np.ndarray:
@@ -67,7 +80,7 @@ def write_ranking(model_dir: Path | str, cfg: RankingConfig, provenance: dict[st
     on as "ranking_provenance"; written through a temp file and a rename (never a half-written sidecar)."""
     path = Path(model_dir) / RERANKER_SIDECAR
     data = json.loads(path.read_text(encoding="utf-8"))
-    data["ranking"] = {"mode": cfg.mode, "global_weight": cfg.global_weight}
+    data["ranking"] = dataclasses.asdict(cfg)
     data["ranking_provenance"] = provenance
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     try:

@@ -3,7 +3,8 @@
     ingest:   decode -> preprocess (model.geometry) -> embed (ONNX) -> validate record -> one store commit
     localize: decode -> preprocess -> embed -> search (FAISS, top_n) -> rerank top_n in one CSCC batch
               (ONNX), ordered as the model's reranker sidecar says (model.ranking: the CSCC score, or
-              that fused with the global cosine) -> pose of the best candidate -> decision
+              that fused with the global cosine) -> pose of the best candidates -> decision; a ranking
+              with verified_first then lists the candidate that verified the pose first
 
 Built once at start-up with `Recognizer.open(settings)` (never at import). Maps are opened on first use
 and kept open; each has one writer at a time (the store's lock) and any number of concurrent readers.
@@ -766,6 +767,14 @@ class Recognizer:
             pose=pose,
         )
         status = LOCALIZED if localized else NOT_LOCALIZED
+        promote = self.runtime.ranking.verified_first
+        if (
+            pose is not None
+            and pose.method == "keypoints"
+            and pose.candidate is not None
+            and (promote == "pose" or (promote == "localized" and localized))
+        ):
+            matches = self._verified_first(matches, pose.candidate, ids, scores, global_scores, geometry, row)
         timing = watch.total()
         self.metrics.observe_stages("localize", timing)
         self.metrics.localize_status.labels(status).inc()
@@ -800,6 +809,28 @@ class Recognizer:
             reasons=list(reasons),
             evidence=evidence,
         )
+
+    @staticmethod
+    def _verified_first(
+        matches: list[Match],
+        candidate: str,
+        ids: list[str],
+        scores: np.ndarray,
+        global_scores: np.ndarray,
+        geometry: Geometry,
+        row: dict[str, int],
+    ) -> list[Match]:
+        """`matches` with the verified `candidate` first (the ranking's verified_first); one it did not
+        hold (a verified candidate beyond top_k) takes the front and the last match drops out."""
+        rest = [mt for mt in matches if mt.frame_id != candidate]
+        if len(rest) < len(matches):
+            first = next(mt for mt in matches if mt.frame_id == candidate)
+            return [first, *rest]
+        i = ids.index(candidate)
+        first = Match(
+            candidate, float(scores[i]), float(global_scores[i]), _pose16(geometry.poses[row[candidate]])
+        )
+        return [first, *rest[: len(matches) - 1]]
 
     def _centre_pose(
         self,
@@ -864,6 +895,7 @@ class Recognizer:
             "ranking": {
                 "mode": ranking.mode,
                 "global_weight": ranking.global_weight if ranking.mode == "fused" else None,
+                "verified_first": ranking.verified_first,
                 "source": "model",
                 "chosen_on": sorted(chosen.get("scenes", {})),
                 "date": chosen.get("date"),

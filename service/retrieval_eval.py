@@ -16,6 +16,9 @@ candidates, compared on the same queries:
   global      the retrieval order (cosine)
   local       r_s alone
   fused@w     w * cosine + (1 - w) * r_s, w in 0.1 .. 0.9 (model.ranking)
+  global+pose       the global order with the candidate whose keypoints gave the pose first (the
+                    served pose stage on the global order: keypoint verification of its first 5)
+  global+localized  the same, only for queries the service answers LOCALIZED
   served      the order the model folder ships (its reranker sidecar's ranking)
   best_of_n   a perfect reranker of the top_n candidates (the upper bound of any reranker)
   chance      R@1 of a random map frame (the mean share of positives)
@@ -25,7 +28,7 @@ the (query, map frame) and (map frame, other map frame) pairs, their AUC
 (the probability that a positive scores above a negative) and histogram (descriptor_cosines.png), and
 Recall@1..20 of global vs served over the whole map (recall_at_k.png).
 
-Ranking choice (``--choose-ranking-on NAME``): among global, local and fused@w, the order with the
+Ranking choice (``--choose-ranking-on NAME``): among global, local, fused@w and the two verified orders, the order with the
 highest mean R@1 over the three thresholds on the named (validation) scenes, among the orders never
 below global at any threshold there; global always qualifies and wins ties, so the served order is never
 worse than retrieval on the validation scene. ``--write-ranking`` writes it into the model folder
@@ -51,6 +54,7 @@ from model.data.sources import open_source
 from model.ranking import RankingConfig, final_scores, write_ranking
 from service.recognizer import Recognizer
 from service.reloc_eval import SceneSpec, SceneSpecError, build_map, frame_input
+from service.results import LOCALIZED
 from service.settings import Settings
 
 THRESHOLDS = (0.2, 0.4, 0.6)
@@ -95,12 +99,18 @@ class SceneScores:
     # query positives, while neighbouring map frames overlap well.
     pair_coverage: np.ndarray  # [P] coverage of every (query or map frame, other map frame) pair
     pair_cosine: np.ndarray  # [P]
+    # The pose stage on the global order: the map index of the candidate whose keypoints gave the pose
+    # (-1: no keypoint pose) and whether that answer was LOCALIZED.
+    verified: np.ndarray  # [Q] int
+    verified_localized: np.ndarray  # [Q] bool
 
 
 def ranking_candidates() -> dict[str, RankingConfig]:
     """Every order the choice considers, global first (it wins ties)."""
     out = {"global": RankingConfig(mode="global"), "local": RankingConfig(mode="local")}
     out.update({f"fused@{w:.1f}": RankingConfig(mode="fused", global_weight=w) for w in FUSED_WEIGHTS})
+    out["global+pose"] = RankingConfig(mode="global", verified_first="pose")
+    out["global+localized"] = RankingConfig(mode="global", verified_first="localized")
     return out
 
 
@@ -108,7 +118,19 @@ def ordered(scores: SceneScores, cfg: RankingConfig) -> np.ndarray:
     """[Q, n] map indices of the candidates in `cfg`'s order."""
     g = np.take_along_axis(scores.cosine, scores.candidates, axis=1)
     final = final_scores(g, scores.local, cfg)
-    return np.take_along_axis(scores.candidates, np.argsort(-final, axis=1, kind="stable"), axis=1)
+    order = np.take_along_axis(scores.candidates, np.argsort(-final, axis=1, kind="stable"), axis=1)
+    if cfg.verified_first == "never":
+        return order
+    if cfg.mode != "global":
+        # The protocol runs the pose stage on the global order only (its first candidates are verified).
+        raise ValueError("the dense protocol measures verified_first on the global order only")
+    promote = scores.verified >= 0
+    if cfg.verified_first == "localized":
+        promote &= scores.verified_localized
+    for q in np.flatnonzero(promote):
+        v = scores.verified[q]
+        order[q] = np.concatenate([[v], order[q][order[q] != v]])
+    return order
 
 
 def recall(scores: SceneScores, order: np.ndarray, threshold: float, k: int) -> tuple[float, int]:
@@ -210,6 +232,8 @@ def _score_scene(
     m = len(map_ids)
     n = min(proto.top_n, m)
     covs, cosines, cands, locals_, query_ids, embed_ms, rerank_ms = [], [], [], [], [], [], []
+    verified: list[int] = []
+    verified_localized: list[bool] = []
     for i in query_idx:
         q = src[i]
         vox = frame_voxel_set(q)
@@ -229,6 +253,11 @@ def _score_scene(
         query_ids.append(q.frame_id)
         embed_ms.append(res.timing_ms.get("embed", 0.0))
         rerank_ms.append(res.timing_ms.get("rerank", 0.0) * n / m)
+        # The served pose stage on the global order (rerank=False), as a map server answers.
+        posed = rec.localize(spec.name, frame_input(q, with_pose=False), top_n=n, rerank=False)
+        keypoint_pose = posed.evidence is not None and posed.evidence.method == "keypoints"
+        verified.append(col[posed.pose_candidate] if keypoint_pose and posed.pose_candidate else -1)
+        verified_localized.append(posed.status == LOCALIZED)
     pair_cov, pair_cos = [], []
     for j, f in enumerate(map_frames):
         res = rec.localize(
@@ -255,6 +284,8 @@ def _score_scene(
         rerank_ms,
         np.asarray(pair_cov),
         np.asarray(pair_cos),
+        np.asarray(verified, dtype=np.int64),
+        np.asarray(verified_localized, dtype=bool),
     )
 
 
@@ -378,8 +409,8 @@ def report_table(report: dict[str, Any]) -> str:
     """R@1 / R@3 per scene and threshold as a Markdown table (model card, README)."""
     lines = [
         "| scene | overlap > | queries | chance R@1 | global R@1 / R@3 | CSCC (local) R@1 / R@3 | "
-        "served R@1 / R@3 | best of top-n |",
-        "|---|---|---|---|---|---|---|---|",
+        "global, verified first (pose / localized) R@1 | served R@1 / R@3 | best of top-n |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for scene, fig in report["results"].items():
         for t in THRESHOLDS:
@@ -388,6 +419,7 @@ def report_table(report: dict[str, Any]) -> str:
                 f"| {scene} | {t:.0%} | {b['counted_queries']} | {b['chance']:.3f} | "
                 f"{b['global']['r1']:.3f} / {b['global']['r3']:.3f} | "
                 f"{b['local']['r1']:.3f} / {b['local']['r3']:.3f} | "
+                f"{b['global+pose']['r1']:.3f} / {b['global+localized']['r1']:.3f} | "
                 f"{b['served']['r1']:.3f} / {b['served']['r3']:.3f} | {b['best_of_n']:.3f} |"
             )
     return "\n".join(lines)

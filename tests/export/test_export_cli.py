@@ -127,7 +127,11 @@ def test_export_ranking_goes_into_the_reranker_sidecar_only(tmp_path: Path) -> N
     base = ("export", "--variant", "test", "--random-init", "--out", str(out))
     first = placerec(*base)
     assert first.returncode == 0, first.stderr
-    assert json.loads(first.stdout)["ranking"] == {"mode": "local", "global_weight": 0.5}
+    assert json.loads(first.stdout)["ranking"] == {
+        "mode": "local",
+        "global_weight": 0.5,
+        "verified_first": "never",
+    }
     assert ModelRuntime.from_dir(out).ranking.mode == "local"
     encoder_mtime = (out / "encoder.onnx").stat().st_mtime_ns
     fused = placerec(*base, "--ranking", "fused", "--global-weight", "0.4")
@@ -139,6 +143,7 @@ def test_export_ranking_goes_into_the_reranker_sidecar_only(tmp_path: Path) -> N
     assert json.loads((out / "reranker.onnx.json").read_text())["ranking"] == {
         "mode": "fused",
         "global_weight": 0.4,
+        "verified_first": "never",
     }
     runtime = ModelRuntime.from_dir(out)
     assert (runtime.ranking.mode, runtime.ranking.global_weight) == ("fused", 0.4)

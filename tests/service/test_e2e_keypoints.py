@@ -27,7 +27,7 @@ import httpx
 import numpy as np
 import pytest
 import server_process
-from wire_frames import frame_body, query_of
+from wire_frames import assert_served_order, frame_body, query_of
 
 pytestmark = [pytest.mark.slow, pytest.mark.data]
 
@@ -127,8 +127,8 @@ def _assert_verified(out: dict, truth: np.ndarray, map_ids: set[str], where: str
     assert evidence["note"] is None, where  # the geometry-only fallback explains itself; this is not it
     assert out["inliers"] == evidence["inliers"]
     assert 0.0 <= out["pose_confidence"] <= 1.0
-    scores = [m["score"] for m in out["matches"]]
-    assert scores and scores == sorted(scores, reverse=True), where
+    assert out["matches"], where
+    assert_served_order(out, where)
     assert {m["frame_id"] for m in out["matches"]} <= map_ids
 
 

@@ -36,6 +36,7 @@ def test_two_model_folders_are_served_with_their_own_values(model_dir, make_app,
     assert ready_a["ranking"] == {
         "mode": "global",
         "global_weight": None,
+        "verified_first": "never",
         "source": "model",
         "chosen_on": ["livingroom"],
         "date": "2026-12-20",

@@ -1,6 +1,7 @@
 """`placerec eval --retrieval` (service/retrieval_eval.py): the dense protocol's split, Recall@K and the
 ranking choice on hand-made scores, the "global" ranking a model folder may ship (served without the
-reranker), and one real run on a shared sequence that writes the choice into a model folder copy."""
+reranker), the verified-first orders (measured and served), and one real run on a shared sequence that
+writes the choice into a model folder copy."""
 
 from __future__ import annotations
 
@@ -40,8 +41,15 @@ def test_a_bad_dense_protocol_raises(kwargs: dict) -> None:
         DenseProtocol(**kwargs)
 
 
-def _scores(coverage: list[list[float]], cosine: list[list[float]], local: list[list[float]]) -> SceneScores:
-    """Queries against a map, every map frame a candidate (top_n = M)."""
+def _scores(
+    coverage: list[list[float]],
+    cosine: list[list[float]],
+    local: list[list[float]],
+    verified: list[int] | None = None,
+    localized: list[bool] | None = None,
+) -> SceneScores:
+    """Queries against a map, every map frame a candidate (top_n = M); `verified`: per query the map
+    frame whose keypoints gave the pose (-1: none), `localized`: whether that answer was LOCALIZED."""
     cov, cos = np.asarray(coverage, dtype=float), np.asarray(cosine, dtype=float)
     cands = np.argsort(-cos, axis=1, kind="stable")
     loc = np.take_along_axis(np.asarray(local, dtype=float), cands, axis=1)
@@ -58,6 +66,8 @@ def _scores(coverage: list[list[float]], cosine: list[list[float]], local: list[
         [1.0],
         cov.ravel(),
         cos.ravel(),
+        np.asarray([-1] * q if verified is None else verified),
+        np.asarray([False] * q if localized is None else localized, dtype=bool),
     )
 
 
@@ -103,6 +113,30 @@ def test_the_choice_takes_a_reranker_that_is_better_and_never_worse() -> None:
 def test_ties_keep_the_retrieval_order() -> None:
     name, _, _ = choose_ranking([_scores(COVERAGE, COSINE, COSINE)])
     assert name == "global"
+
+
+def test_the_verified_orders_put_the_frame_that_gave_the_pose_first() -> None:
+    # Query 0's pose came from m1 (LOCALIZED), query 1's from m2 (not LOCALIZED).
+    s = _scores(COVERAGE, COSINE, LOCAL, verified=[1, 2], localized=[True, False])
+    pose = ordered(s, RankingConfig(mode="global", verified_first="pose"))
+    assert pose.tolist() == [[1, 0, 2], [2, 0, 1]]
+    localized = ordered(s, RankingConfig(mode="global", verified_first="localized"))
+    assert localized.tolist() == [[1, 0, 2], [0, 2, 1]]
+    with pytest.raises(ValueError, match="global order only"):
+        ordered(s, RankingConfig(mode="local", verified_first="pose"))
+
+
+def test_the_choice_takes_a_verified_order_that_is_better_and_never_worse() -> None:
+    s = _scores(COVERAGE, COSINE, LOCAL, verified=[1, -1], localized=[True, False])
+    name, cfg, figures = choose_ranking([s])
+    assert figures["global+pose"]["60"] == 1.0 > figures["global"]["60"]
+    assert figures["global+pose"]["20"] == figures["global"]["20"]
+    assert name == "global+pose" and cfg == RankingConfig(mode="global", verified_first="pose")
+
+
+def test_an_unknown_verified_first_is_refused() -> None:
+    with pytest.raises(ValueError, match="verified_first"):
+        RankingConfig(mode="global", verified_first="always")  # type: ignore[arg-type]
 
 
 def test_scene_figures_report_chance_best_of_n_and_the_descriptor_auc() -> None:
@@ -191,3 +225,37 @@ def test_a_model_folder_that_ships_the_global_ranking_is_served_in_retrieval_ord
     scores = [m["score"] for m in body["matches"]]
     assert scores == [m["global_score"] for m in body["matches"]]
     assert scores == sorted(scores, reverse=True) and body["matches"][0]["frame_id"] == "f1"
+
+
+@pytest.mark.slow
+@pytest.mark.data
+def test_a_model_folder_whose_ranking_puts_the_verified_frame_first_answers_so(
+    trained_model, teddy, make_app, tmp_path
+) -> None:
+    """The dense protocol's teddy map (every 3rd frame of the first 60 %) over REST with verified_first="pose":
+    the frame whose keypoints gave the pose leads the matches, the rest keep their score order, and on
+    some query that is not the best-scored frame (measured: the promotion changes R@1 on this map)."""
+    from wire_frames import assert_served_order, frame_body, query_of
+
+    from model.ranking import write_ranking
+
+    model = tmp_path / "model"
+    shutil.copytree(trained_model, model)
+    write_ranking(model, RankingConfig(mode="global", verified_first="pose"), {"chosen": "global+pose"})
+    client = make_app(model_dir=model)
+    assert client.post("/v1/maps", json={"map_id": "teddy"}).status_code == 201
+    map_idx, query_idx = DenseProtocol().split(len(teddy))
+    frames = [frame_body(teddy[i]) for i in map_idx]
+    for i in range(0, len(frames), 10):
+        assert client.post("/v1/maps/teddy/frames", json={"frames": frames[i : i + 10]}).status_code == 200
+    promoted = 0
+    for i in query_idx:
+        body = client.post("/v1/maps/teddy/localize", json={**query_of(frame_body(teddy[i])), "top_k": 5})
+        assert body.status_code == 200, body.text
+        answer = body.json()
+        assert_served_order(answer, f"query {i}")
+        evidence, scores = answer["evidence"], [m["score"] for m in answer["matches"]]
+        if evidence["method"] == "keypoints" and evidence["candidate"] is not None:
+            assert answer["matches"][0]["frame_id"] == evidence["candidate"]
+            promoted += scores[0] < max(scores)
+    assert promoted >= 1

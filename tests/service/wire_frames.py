@@ -77,3 +77,14 @@ def frame_body(frame: RGBDFrame) -> dict:
     if frame.color is not None:
         body["color"] = jpeg(frame.color)
     return body
+
+
+def assert_served_order(answer: dict, where: str = "") -> None:
+    """A localize answer's matches in the served order: by score, except that a ranking with
+    verified_first may list the frame whose keypoints gave the pose first (model.ranking)."""
+    matches, evidence = answer["matches"], answer.get("evidence") or {}
+    scores = [m["score"] for m in matches]
+    if evidence.get("method") == "keypoints" and evidence.get("candidate") and scores[0] < max(scores):
+        assert matches[0]["frame_id"] == evidence["candidate"], where
+        scores = scores[1:]
+    assert scores == sorted(scores, reverse=True), where
