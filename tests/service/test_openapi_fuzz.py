@@ -88,8 +88,10 @@ def test_schemathesis_all_checks_pass_against_a_live_server(model_dir: Path, tmp
                 "--seed",
                 "1",
                 "--no-shrink",
+                # One worker: with two threads, hypothesis's concurrent ast.parse tripped CPython 3.11's
+                # "AST constructor recursion depth mismatch" (schemathesis 4.32.5; cf. python/cpython#106905).
                 "--workers",
-                "2",
+                "1",
             ],
             capture_output=True,
             text=True,

@@ -257,5 +257,11 @@ def test_a_model_folder_whose_ranking_puts_the_verified_frame_first_answers_so(
         evidence, scores = answer["evidence"], [m["score"] for m in answer["matches"]]
         if evidence["method"] == "keypoints" and evidence["candidate"] is not None:
             assert answer["matches"][0]["frame_id"] == evidence["candidate"]
+            if scores[0] < max(scores) and not promoted:
+                # Asked for one match only, the verified frame still answers (not the best-scored one).
+                one = client.post(
+                    "/v1/maps/teddy/localize", json={**query_of(frame_body(teddy[i])), "top_k": 1}
+                )
+                assert [m["frame_id"] for m in one.json()["matches"]] == [evidence["candidate"]]
             promoted += scores[0] < max(scores)
     assert promoted >= 1
