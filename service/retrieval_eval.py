@@ -19,6 +19,7 @@ candidates, compared on the same queries:
   global+pose       the global order with the candidate whose keypoints gave the pose first (the
                     served pose stage on the global order: keypoint verification of its first 5)
   global+localized  the same, only for queries the service answers LOCALIZED
+  local+pose, local+localized   the same on the r_s order (the pose stage verifying its first 5)
   served      the order the model folder ships (its reranker sidecar's ranking)
   best_of_n   a perfect reranker of the top_n candidates (the upper bound of any reranker)
   chance      R@1 of a random map frame (the mean share of positives)
@@ -99,18 +100,19 @@ class SceneScores:
     # query positives, while neighbouring map frames overlap well.
     pair_coverage: np.ndarray  # [P] coverage of every (query or map frame, other map frame) pair
     pair_cosine: np.ndarray  # [P]
-    # The pose stage on the global order: the map index of the candidate whose keypoints gave the pose
-    # (-1: no keypoint pose) and whether that answer was LOCALIZED.
-    verified: np.ndarray  # [Q] int
-    verified_localized: np.ndarray  # [Q] bool
+    # The pose stage on the "global" and on the "local" order: per query the map index of the candidate
+    # whose keypoints gave the pose (-1: no keypoint pose) and whether that answer was LOCALIZED.
+    verified: dict[str, np.ndarray]  # mode -> [Q] int
+    verified_localized: dict[str, np.ndarray]  # mode -> [Q] bool
 
 
 def ranking_candidates() -> dict[str, RankingConfig]:
     """Every order the choice considers, global first (it wins ties)."""
     out = {"global": RankingConfig(mode="global"), "local": RankingConfig(mode="local")}
     out.update({f"fused@{w:.1f}": RankingConfig(mode="fused", global_weight=w) for w in FUSED_WEIGHTS})
-    out["global+pose"] = RankingConfig(mode="global", verified_first="pose")
-    out["global+localized"] = RankingConfig(mode="global", verified_first="localized")
+    for mode in ("global", "local"):
+        out[f"{mode}+pose"] = RankingConfig(mode=mode, verified_first="pose")
+        out[f"{mode}+localized"] = RankingConfig(mode=mode, verified_first="localized")
     return out
 
 
@@ -121,14 +123,17 @@ def ordered(scores: SceneScores, cfg: RankingConfig) -> np.ndarray:
     order = np.take_along_axis(scores.candidates, np.argsort(-final, axis=1, kind="stable"), axis=1)
     if cfg.verified_first == "never":
         return order
-    if cfg.mode != "global":
-        # The protocol runs the pose stage on the global order only (its first candidates are verified).
-        raise ValueError("the dense protocol measures verified_first on the global order only")
-    promote = scores.verified >= 0
+    if cfg.mode not in scores.verified:
+        # The protocol runs the pose stage on these orders only (each verifies its own first candidates).
+        raise ValueError(
+            f"the dense protocol measures verified_first on the {sorted(scores.verified)} orders only"
+        )
+    verified = scores.verified[cfg.mode]
+    promote = verified >= 0
     if cfg.verified_first == "localized":
-        promote &= scores.verified_localized
+        promote &= scores.verified_localized[cfg.mode]
     for q in np.flatnonzero(promote):
-        v = scores.verified[q]
+        v = verified[q]
         order[q] = np.concatenate([[v], order[q][order[q] != v]])
     return order
 
@@ -232,8 +237,8 @@ def _score_scene(
     m = len(map_ids)
     n = min(proto.top_n, m)
     covs, cosines, cands, locals_, query_ids, embed_ms, rerank_ms = [], [], [], [], [], [], []
-    verified: list[int] = []
-    verified_localized: list[bool] = []
+    verified: dict[str, list[int]] = {"global": [], "local": []}
+    verified_localized: dict[str, list[bool]] = {"global": [], "local": []}
     for i in query_idx:
         q = src[i]
         vox = frame_voxel_set(q)
@@ -253,11 +258,13 @@ def _score_scene(
         query_ids.append(q.frame_id)
         embed_ms.append(res.timing_ms.get("embed", 0.0))
         rerank_ms.append(res.timing_ms.get("rerank", 0.0) * n / m)
-        # The served pose stage on the global order (rerank=False), as a map server answers.
-        posed = rec.localize(spec.name, frame_input(q, with_pose=False), top_n=n, rerank=False)
-        keypoint_pose = posed.evidence is not None and posed.evidence.method == "keypoints"
-        verified.append(col[posed.pose_candidate] if keypoint_pose and posed.pose_candidate else -1)
-        verified_localized.append(posed.status == LOCALIZED)
+        # The served pose stage on the global order (rerank=False) and on the r_s order, as a map server
+        # answers with either ranking.
+        for mode, reranked in (("global", False), ("local", True)):
+            posed = rec.localize(spec.name, frame_input(q, with_pose=False), top_n=n, rerank=reranked)
+            keypoint_pose = posed.evidence is not None and posed.evidence.method == "keypoints"
+            verified[mode].append(col[posed.pose_candidate] if keypoint_pose and posed.pose_candidate else -1)
+            verified_localized[mode].append(posed.status == LOCALIZED)
     pair_cov, pair_cos = [], []
     for j, f in enumerate(map_frames):
         res = rec.localize(
@@ -284,8 +291,8 @@ def _score_scene(
         rerank_ms,
         np.asarray(pair_cov),
         np.asarray(pair_cos),
-        np.asarray(verified, dtype=np.int64),
-        np.asarray(verified_localized, dtype=bool),
+        {mode: np.asarray(v, dtype=np.int64) for mode, v in verified.items()},
+        {mode: np.asarray(v, dtype=bool) for mode, v in verified_localized.items()},
     )
 
 
@@ -409,8 +416,9 @@ def report_table(report: dict[str, Any]) -> str:
     """R@1 / R@3 per scene and threshold as a Markdown table (model card, README)."""
     lines = [
         "| scene | overlap > | queries | chance R@1 | global R@1 / R@3 | CSCC (local) R@1 / R@3 | "
-        "global, verified first (pose / localized) R@1 | served R@1 / R@3 | best of top-n |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "global, verified first (pose / localized) R@1 | CSCC, verified first (pose / localized) R@1 | "
+        "served R@1 / R@3 | best of top-n |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for scene, fig in report["results"].items():
         for t in THRESHOLDS:
@@ -420,6 +428,7 @@ def report_table(report: dict[str, Any]) -> str:
                 f"{b['global']['r1']:.3f} / {b['global']['r3']:.3f} | "
                 f"{b['local']['r1']:.3f} / {b['local']['r3']:.3f} | "
                 f"{b['global+pose']['r1']:.3f} / {b['global+localized']['r1']:.3f} | "
+                f"{b['local+pose']['r1']:.3f} / {b['local+localized']['r1']:.3f} | "
                 f"{b['served']['r1']:.3f} / {b['served']['r3']:.3f} | {b['best_of_n']:.3f} |"
             )
     return "\n".join(lines)

@@ -49,7 +49,8 @@ def _scores(
     localized: list[bool] | None = None,
 ) -> SceneScores:
     """Queries against a map, every map frame a candidate (top_n = M); `verified`: per query the map
-    frame whose keypoints gave the pose (-1: none), `localized`: whether that answer was LOCALIZED."""
+    frame whose keypoints gave the pose on the global order (-1: none), `localized`: whether that answer
+    was LOCALIZED; the pose stage on the r_s order gives no pose here."""
     cov, cos = np.asarray(coverage, dtype=float), np.asarray(cosine, dtype=float)
     cands = np.argsort(-cos, axis=1, kind="stable")
     loc = np.take_along_axis(np.asarray(local, dtype=float), cands, axis=1)
@@ -66,8 +67,11 @@ def _scores(
         [1.0],
         cov.ravel(),
         cos.ravel(),
-        np.asarray([-1] * q if verified is None else verified),
-        np.asarray([False] * q if localized is None else localized, dtype=bool),
+        {"global": np.asarray([-1] * q if verified is None else verified), "local": np.full(q, -1)},
+        {
+            "global": np.asarray([False] * q if localized is None else localized, dtype=bool),
+            "local": np.zeros(q, dtype=bool),
+        },
     )
 
 
@@ -122,8 +126,9 @@ def test_the_verified_orders_put_the_frame_that_gave_the_pose_first() -> None:
     assert pose.tolist() == [[1, 0, 2], [2, 0, 1]]
     localized = ordered(s, RankingConfig(mode="global", verified_first="localized"))
     assert localized.tolist() == [[1, 0, 2], [0, 2, 1]]
-    with pytest.raises(ValueError, match="global order only"):
-        ordered(s, RankingConfig(mode="local", verified_first="pose"))
+    assert ordered(s, RankingConfig(mode="local", verified_first="pose")).tolist() == [[1, 0, 2], [2, 0, 1]]
+    with pytest.raises(ValueError, match="orders only"):
+        ordered(s, RankingConfig(mode="fused", verified_first="pose"))
 
 
 def test_the_choice_takes_a_verified_order_that_is_better_and_never_worse() -> None:
