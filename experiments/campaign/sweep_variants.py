@@ -120,7 +120,9 @@ def main() -> None:
                     c.append((time.thread_time() - sc) * 1e3)
                 pre[name].append(statistics.median(t))
                 pre_cpu[name].append(statistics.median(c))
-        print(f"load average {load_before[0]:.2f} before, {os.getloadavg()[0]:.2f} after, on {os.cpu_count()} CPUs; {args.rounds} rounds x {args.repeats}")
+        print(
+            f"load average {load_before[0]:.2f} before, {os.getloadavg()[0]:.2f} after, on {os.cpu_count()} CPUs; {args.rounds} rounds x {args.repeats}"
+        )
         for name in runs:
             cfg = runs[name][2]
             print(
