@@ -16,7 +16,7 @@ from typing import Annotated
 
 import typer
 
-from service.cli.ranking_options import GlobalWeight, ranking_config
+from service.cli.ranking_options import GlobalWeight, VerifiedFirst, ranking_config
 
 
 def export(
@@ -44,11 +44,13 @@ def export(
     ranking: Annotated[
         str,
         typer.Option(
-            help="How the service orders reranked candidates: 'local' (the reranker score, spec 11.6) or "
-            "'fused' (GLOBAL_WEIGHT * cosine + (1 - GLOBAL_WEIGHT) * reranker score, the authors' formula)."
+            help="How the service orders reranked candidates: 'local' (the reranker score, spec 11.6), "
+            "'fused' (GLOBAL_WEIGHT * cosine + (1 - GLOBAL_WEIGHT) * reranker score, the authors' formula) "
+            "or 'global' (retrieval order; the reranker is skipped)."
         ),
     ] = "local",
     global_weight: GlobalWeight = 0.5,
+    verified_first: VerifiedFirst = "never",
 ) -> None:
     """Export a trained checkpoint, or an untrained variant, to a model folder; print a JSON summary."""
     if checkpoint is None and variant is None:
@@ -64,7 +66,7 @@ def export(
 
     if variant is not None and variant not in VARIANTS:
         raise typer.BadParameter(f"unknown variant {variant!r}; known: {', '.join(sorted(VARIANTS))}")
-    order = ranking_config(ranking, global_weight)
+    order = ranking_config(ranking, global_weight, verified_first)
     cfg = ExportConfig(
         out_dir=out,
         checkpoint=checkpoint,

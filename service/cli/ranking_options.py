@@ -1,4 +1,5 @@
-"""The `--ranking` / `--global-weight` options that `placerec export` and `placerec eval` share."""
+"""The `--ranking` / `--global-weight` options that `placerec export` and `placerec eval` share (and
+export's `--verified-first`)."""
 
 from __future__ import annotations
 
@@ -13,9 +14,18 @@ GlobalWeight = Annotated[
 ]
 
 
-def ranking_config(mode: str, global_weight: float) -> RankingConfig:
-    """The RankingConfig the two options name; typer.BadParameter (exit 2) for values it refuses."""
+VerifiedFirst = Annotated[
+    str,
+    typer.Option(
+        help="After the pose stage, list first the frame whose keypoints gave the pose: 'never', 'pose' "
+        "(whenever there is a keypoint pose) or 'localized' (only for LOCALIZED answers)."
+    ),
+]
+
+
+def ranking_config(mode: str, global_weight: float, verified_first: str = "never") -> RankingConfig:
+    """The RankingConfig the options name; typer.BadParameter (exit 2) for values it refuses."""
     try:
-        return RankingConfig(mode=mode, global_weight=global_weight)  # type: ignore[arg-type]
+        return RankingConfig(mode=mode, global_weight=global_weight, verified_first=verified_first)  # type: ignore[arg-type]
     except ValueError as err:
         raise typer.BadParameter(str(err)) from err

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from model.ranking import RankingConfig
 from service.runtime import ModelRuntime
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -150,3 +151,8 @@ def test_export_ranking_goes_into_the_reranker_sidecar_only(tmp_path: Path) -> N
     bad = placerec(*base, "--ranking", "fused", "--global-weight", "1.0")
     assert bad.returncode == 2 and "global_weight" in bad.stderr
     assert ModelRuntime.from_dir(out).ranking.global_weight == 0.4  # a refused export changes nothing
+    verified = placerec(*base, "--ranking", "global", "--verified-first", "pose")
+    assert verified.returncode == 0, verified.stderr
+    assert ModelRuntime.from_dir(out).ranking == RankingConfig(mode="global", verified_first="pose")
+    bad = placerec(*base, "--ranking", "global", "--verified-first", "always")
+    assert bad.returncode == 2 and "verified_first" in bad.stderr
