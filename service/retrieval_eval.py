@@ -1,4 +1,4 @@
-"""Retrieval of the served pipeline on a dense map: `placerec eval --retrieval --scene ...`.
+"""Retrieval of the served pipeline on a dense map (or the dataset's database): `placerec eval --retrieval`.
 
 A map server holds hundreds of near-duplicate frames, not the dataset's ~10 database frames, so this
 protocol builds the map a service would: every ``map_every``-th (3) frame of the first ``map_fraction``
@@ -9,6 +9,11 @@ of query q at threshold T when more than T of q's 5 cm world voxels are observed
 depth and agree within 10 cm), for T in 20 / 40 / 60 %; a query counts at T when it has a positive.
 Shared voxel keys would understate overlap on real depth: TUM fr3/teddy frames 3 apart share 45 % of
 their keys but observe 64 % of each other's voxels.
+
+``--protocol database`` (DatabaseProtocol) serves the dataset protocol of `placerec eval --data` instead:
+the sequence's keyframes as `placerec dataset build` selects them, a dominating set of their positive
+graph as the map (a few frames), the other keyframes as queries, and the database frames of procedural
+scenes as distractors in every map (never positives); ground truth and orders as above.
 
 Each query is embedded and every map frame scored: the global cosine, and the CSCC reranker score r_s of
 the ``top_n`` (20) frames of highest cosine (the candidates the service reranks). Orders of those
@@ -49,9 +54,14 @@ from typing import Any
 
 import numpy as np
 
-from model.data.build.frameoverlap import coverage
-from model.data.build.voxelsets import frame_voxel_set
+from model.data.build.database import database_frames
+from model.data.build.frameoverlap import coverage, coverage_matrix
+from model.data.build.keyframes import select_keyframes
+from model.data.build.labels import label_pairs
+from model.data.build.voxelsets import FrameVoxels, frame_voxel_set
 from model.data.sources import open_source
+from model.data.synthetic import SyntheticConfig, synthetic_scenes
+from model.geometry.frame import RGBDFrame
 from model.ranking import RankingConfig, final_scores, write_ranking
 from service.recognizer import Recognizer
 from service.reloc_eval import SceneSpec, SceneSpecError, build_map, frame_input
@@ -62,6 +72,24 @@ THRESHOLDS = (0.2, 0.4, 0.6)
 FUSED_WEIGHTS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
 POSITIVE, NEGATIVE = 0.6, 0.1  # coverage of a descriptor-quality positive / same-room negative
 MAX_K = 20
+
+
+@dataclass(frozen=True)
+class DatabaseProtocol:
+    """The dataset protocol of `placerec eval --data` (model.evaluation.protocol), served: a sequence's
+    keyframes (the dataset build's Algorithm 1), a dominating set of their positive graph as the map,
+    the other keyframes as queries; the database frames of `distractors` procedural scenes (run
+    `distractor_seed`, not a training run) join every map, and a frame of another scene is never a
+    positive. Ground truth and orders as in the dense protocol."""
+
+    distractors: int = 4
+    distractor_seed: int = 101
+    distractor_frames: int = 300
+    top_n: int = 20
+
+    def __post_init__(self) -> None:
+        if self.distractors < 0 or self.distractor_frames < 2 or self.top_n < 1:
+            raise SceneSpecError("need distractors >= 0, distractor_frames >= 2 and top_n >= 1")
 
 
 @dataclass(frozen=True)
@@ -218,9 +246,7 @@ def choose_ranking(scenes: list[SceneScores]) -> tuple[str, RankingConfig, dict[
     return best, ranking_candidates()[best], figures
 
 
-def _score_scene(
-    rec: Recognizer, spec: SceneSpec, proto: DenseProtocol, progress: Callable[[str], None]
-) -> SceneScores:
+def _dense_frames(spec: SceneSpec, proto: DenseProtocol) -> _SceneFrames:
     if spec.query_source is not None:
         raise SceneSpecError(f"{spec.name}: the dense protocol splits one sequence (no '+QUERY' part)")
     src = open_source(*spec.map_source)
@@ -230,22 +256,100 @@ def _score_scene(
             f"{spec.name}: {len(src)} frames give {len(map_idx)} map frames and {len(query_idx)} queries"
         )
     map_frames = [src[i] for i in map_idx]
-    build_map(rec, spec.name, map_frames)
+    return _SceneFrames(
+        map_frames, [frame_voxel_set(f) for f in map_frames], [spec.name] * len(map_frames), query_idx, src
+    )
+
+
+def _database_frames(spec: SceneSpec, distractors: _Distractors) -> _SceneFrames:
+    if spec.query_source is not None:
+        raise SceneSpecError(f"{spec.name}: the database protocol splits one sequence (no '+QUERY' part)")
+    src = open_source(*spec.map_source)
+    frames = [src[i] for i in range(len(src))]
+    vox = [frame_voxel_set(f) for f in frames]
+    database, queries = database_split(vox)
+    if not database or not queries:
+        raise SceneSpecError(f"{spec.name}: {len(database)} database keyframes and {len(queries)} queries")
+    return _SceneFrames(
+        [frames[i] for i in database] + distractors.frames,
+        [vox[i] for i in database] + distractors.voxels,
+        [spec.name] * len(database) + distractors.scenes,
+        queries,
+        src,
+        {i: vox[i] for i in queries},
+    )
+
+
+def database_split(voxels: list[FrameVoxels]) -> tuple[list[int], list[int]]:
+    """(database, queries): indices into a sequence's frames (given by their voxel sets, in order) of
+    the dataset build's keyframes (Algorithm 1) that form a dominating set of their positive graph, and
+    of the other keyframes (model.data.build: the same configs as `placerec dataset build`)."""
+    keyframes = select_keyframes(voxels)
+    positives, negatives = label_pairs(coverage_matrix([voxels[i] for i in keyframes]))
+    chosen = set(database_frames(positives, negatives))
+    database = [keyframes[k] for k in sorted(chosen)]
+    return database, [f for k, f in enumerate(keyframes) if k not in chosen]
+
+
+@dataclass
+class _Distractors:
+    """Frames of other scenes that join every map of the database protocol, with their scene names."""
+
+    frames: list[RGBDFrame] = dataclasses.field(default_factory=list)
+    voxels: list[FrameVoxels] = dataclasses.field(default_factory=list)
+    scenes: list[str] = dataclasses.field(default_factory=list)
+
+
+def procedural_distractors(proto: DatabaseProtocol) -> _Distractors:
+    """The database frames of `proto.distractors` procedural scenes (run `proto.distractor_seed`), their
+    ids prefixed with the scene's name (frame ids repeat across scenes)."""
+    out = _Distractors()
+    for src in synthetic_scenes(
+        proto.distractors, seed=proto.distractor_seed, cfg=SyntheticConfig(frames=proto.distractor_frames)
+    ):
+        scene = [src[i] for i in range(len(src))]
+        vox = [frame_voxel_set(f) for f in scene]
+        for i in database_split(vox)[0]:
+            out.frames.append(dataclasses.replace(scene[i], frame_id=f"{src.name}/{scene[i].frame_id}"))
+            out.voxels.append(vox[i])
+            out.scenes.append(src.name)
+    return out
+
+
+@dataclass
+class _SceneFrames:
+    """A scene's map (its own frames, then any distractors; scenes[j]: the scene map frame j shows) and
+    the source indices of its queries."""
+
+    map_frames: list[RGBDFrame]
+    map_voxels: list[FrameVoxels]
+    scenes: list[str]
+    query_idx: list[int]
+    source: Any
+    query_voxels: dict[int, FrameVoxels] = dataclasses.field(default_factory=dict)
+
+
+def _score_scene(
+    rec: Recognizer, name: str, frames: _SceneFrames, top_n: int, progress: Callable[[str], None]
+) -> SceneScores:
+    """Ingest the map, localize every query, and score (a distractor is never a positive)."""
+    map_frames, map_vox, src = frames.map_frames, frames.map_voxels, frames.source
+    own = [tag == name for tag in frames.scenes]
+    build_map(rec, name, map_frames)
     map_ids = [frame_input(f, with_pose=False).frame_id for f in map_frames]
     col = {fid: j for j, fid in enumerate(map_ids)}
-    map_vox = [frame_voxel_set(f) for f in map_frames]
     m = len(map_ids)
-    n = min(proto.top_n, m)
+    n = min(top_n, m)
     covs, cosines, cands, locals_, query_ids, embed_ms, rerank_ms = [], [], [], [], [], [], []
     verified: dict[str, list[int]] = {"global": [], "local": []}
     verified_localized: dict[str, list[bool]] = {"global": [], "local": []}
-    for i in query_idx:
+    for i in frames.query_idx:
         q = src[i]
-        vox = frame_voxel_set(q)
-        covs.append([coverage(vox, v) for v in map_vox])
+        vox = frames.query_voxels[i] if i in frames.query_voxels else frame_voxel_set(q)
+        covs.append([coverage(vox, v) if mine else 0.0 for v, mine in zip(map_vox, own, strict=True)])
         # One reranked query over the whole map gives every cosine and every r_s; the orders use the
         # r_s of the top_n by cosine only, as the service reranks.
-        res = rec.localize(spec.name, frame_input(q, with_pose=False), top_n=m, top_k=m, return_pose=False)
+        res = rec.localize(name, frame_input(q, with_pose=False), top_n=m, top_k=m, return_pose=False)
         cos = np.full(m, -np.inf)
         loc = np.zeros(m)
         for match in res.matches:
@@ -261,26 +365,28 @@ def _score_scene(
         # The served pose stage on the global order (rerank=False) and on the r_s order, as a map server
         # answers with either ranking.
         for mode, reranked in (("global", False), ("local", True)):
-            posed = rec.localize(spec.name, frame_input(q, with_pose=False), top_n=n, rerank=reranked)
+            posed = rec.localize(name, frame_input(q, with_pose=False), top_n=n, rerank=reranked)
             keypoint_pose = posed.evidence is not None and posed.evidence.method == "keypoints"
             verified[mode].append(col[posed.pose_candidate] if keypoint_pose and posed.pose_candidate else -1)
             verified_localized[mode].append(posed.status == LOCALIZED)
     pair_cov, pair_cos = [], []
     for j, f in enumerate(map_frames):
         res = rec.localize(
-            spec.name, frame_input(f, with_pose=False), top_n=m, top_k=m, rerank=False, return_pose=False
+            name, frame_input(f, with_pose=False), top_n=m, top_k=m, rerank=False, return_pose=False
         )
         for match in res.matches:
             k = col[match.frame_id]
             if k != j:
-                pair_cov.append(coverage(map_vox[j], map_vox[k]))
+                # Frames of two scenes share no place (their world frames are unrelated).
+                same = frames.scenes[j] == frames.scenes[k]
+                pair_cov.append(coverage(map_vox[j], map_vox[k]) if same else 0.0)
                 pair_cos.append(match.global_score)
     covs_a, cos_a = np.asarray(covs), np.asarray(cosines)
     pair_cov += list(covs_a.ravel())
     pair_cos += list(cos_a.ravel())
-    progress(f"{spec.name}: {m} map frames, {len(query_ids)} queries")
+    progress(f"{name}: {m} map frames ({sum(own)} of the scene), {len(query_ids)} queries")
     return SceneScores(
-        spec.name,
+        name,
         map_ids,
         query_ids,
         covs_a,
@@ -303,7 +409,7 @@ def evaluate_retrieval(
     *,
     choose_on: list[str] | None = None,
     write: bool = False,
-    proto: DenseProtocol | None = None,
+    proto: DenseProtocol | DatabaseProtocol | None = None,
     command: str = "",
     progress: Callable[[str], None] = print,
 ) -> dict[str, Any]:
@@ -332,7 +438,15 @@ def evaluate_retrieval(
                 served.metrics,
                 served.pose_step,
             )
-            scores = {s.name: _score_scene(local, s, proto, progress) for s in scenes}
+            if isinstance(proto, DatabaseProtocol):
+                distractors = procedural_distractors(proto)
+                progress(
+                    f"{len(distractors.frames)} distractor frames of {proto.distractors} procedural scenes"
+                )
+                frames = {s.name: _database_frames(s, distractors) for s in scenes}
+            else:
+                frames = {s.name: _dense_frames(s, proto) for s in scenes}
+            scores = {n: _score_scene(local, n, f, proto.top_n, progress) for n, f in frames.items()}
         finally:
             served.close()
     chosen = None
@@ -345,7 +459,7 @@ def evaluate_retrieval(
                 "scenes": {
                     n: dataclasses.asdict(s) for n, s in zip(names, scenes, strict=True) if n in choose_on
                 },
-                "protocol": dataclasses.asdict(proto),
+                "protocol": {"name": type(proto).__name__, **dataclasses.asdict(proto)},
                 "r1": figures,
                 "rule": "highest mean R@1 over overlap > 20/40/60 % among orders never below global",
                 "date": time.strftime("%Y-%m-%d"),
@@ -354,7 +468,7 @@ def evaluate_retrieval(
             progress(f"wrote {write_ranking(model_dir, cfg, provenance)}")
             shipped = cfg
     report = {
-        "protocol": dataclasses.asdict(proto),
+        "protocol": {"name": type(proto).__name__, **dataclasses.asdict(proto)},
         "scenes": {s.name: dataclasses.asdict(s) for s in scenes},
         "served_ranking": dataclasses.asdict(shipped),
         "choice": chosen,

@@ -32,6 +32,7 @@ SERVICE_MODEL = (
     "model.data.sources",
     "model.data.errors",
     "model.data.build",  # overlap labels for `placerec eval --retrieval` and `placerec dataset`
+    "model.data.synthetic",  # numpy renderer: the procedural distractors of `eval --retrieval --protocol database`
     "model.config_json",
     "model.ranking",
     "model.localization",

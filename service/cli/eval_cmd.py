@@ -78,24 +78,33 @@ def _evaluate_served(
 
 
 def _evaluate_retrieval(
-    scenes: list[str], model_dir: Path | None, choose_on: list[str], write: bool, out: Path
+    scenes: list[str],
+    model_dir: Path | None,
+    choose_on: list[str],
+    write: bool,
+    out: Path,
+    protocol: str,
+    distractors: int,
 ) -> None:
     import shlex
     import sys
 
     from model.data.errors import DatasetFormatError, UnknownSourceError
     from service.reloc_eval import SceneSpec, SceneSpecError
-    from service.retrieval_eval import evaluate_retrieval, report_table
+    from service.retrieval_eval import DatabaseProtocol, DenseProtocol, evaluate_retrieval, report_table
     from service.runtime import ModelLoadError
     from service.settings import shipped_model_dir
 
     try:
+        if protocol not in ("dense", "database"):
+            raise SceneSpecError(f"--protocol must be 'dense' or 'database', got {protocol!r}")
         report = evaluate_retrieval(
             Path(model_dir) if model_dir else shipped_model_dir(),
             [SceneSpec.parse(s) for s in scenes],
             out,
             choose_on=choose_on,
             write=write,
+            proto=DatabaseProtocol(distractors=distractors) if protocol == "database" else DenseProtocol(),
             command="placerec " + " ".join(shlex.quote(a) for a in sys.argv[1:]),
             progress=lambda line: typer.echo(line, err=True),
         )
@@ -222,12 +231,32 @@ def evaluate(
         bool,
         typer.Option(help="With --choose-ranking-on: write the chosen order into the model folder."),
     ] = False,
+    protocol: Annotated[
+        str,
+        typer.Option(
+            help="With --retrieval: 'dense' (the map a service holds) or 'database' (the dataset protocol, "
+            "served: keyframes, a dominating set as the map, the other keyframes as queries, with "
+            "--procedural-distractors scenes' database frames in every map)."
+        ),
+    ] = "dense",
+    procedural_distractors: Annotated[
+        int,
+        typer.Option(min=0, help="With --protocol database: procedural scenes whose frames join every map."),
+    ] = 4,
 ) -> None:
     """Evaluate: export predictions, then Recall@K (strict and loose GT), chance, timings, plot."""
     if scene and retrieval:
         if pose:
             raise _fail(ValueError("--retrieval and --pose are two evaluations: give one"))
-        _evaluate_retrieval(scene, model_dir, [str(c) for c in choose_ranking_on or []], write_ranking, out)
+        _evaluate_retrieval(
+            scene,
+            model_dir,
+            [str(c) for c in choose_ranking_on or []],
+            write_ranking,
+            out,
+            protocol,
+            procedural_distractors,
+        )
         return
     if scene:
         if not pose:

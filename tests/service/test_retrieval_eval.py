@@ -270,3 +270,44 @@ def test_a_model_folder_whose_ranking_puts_the_verified_frame_first_answers_so(
                 assert [m["frame_id"] for m in one.json()["matches"]] == [evidence["candidate"]]
             promoted += scores[0] < max(scores)
     assert promoted >= 1
+
+
+@pytest.mark.slow
+@pytest.mark.data
+def test_the_database_protocol_maps_the_dominating_keyframes_beside_procedural_distractors(
+    shared_data, model_dir, tmp_path
+) -> None:
+    """fr3/cabinet as `placerec eval --data` splits it (38 keyframes: 4 database frames, 34 queries),
+    served, with one procedural scene's database frames in the map; a distractor is never a positive."""
+    seq = shared_data / "tum/rgbd_dataset_freiburg3_cabinet_keyframes"
+    out = tmp_path / "report"
+    code, text = _eval(
+        "--retrieval",
+        "--protocol",
+        "database",
+        "--procedural-distractors",
+        "1",
+        "--scene",
+        f"cabinet=tum:{seq}",
+        "--model-dir",
+        str(model_dir),
+        "--out",
+        str(out),
+    )
+    assert code == 0, text
+    report = json.loads((out / "report.json").read_text())
+    assert report["protocol"]["name"] == "DatabaseProtocol" and report["protocol"]["distractors"] == 1
+    fig = report["results"]["cabinet"]
+    assert fig["queries"] == 34 and fig["map_frames"] > 4
+    # As in the dataset protocol: 30 of the 34 queries have a database frame overlapping them by > 20 %.
+    assert fig["20"]["counted_queries"] == 30
+    for t in ("20", "40", "60"):
+        # Chance is the share of positives among all map frames: only the 4 cabinet frames can be ones.
+        assert fig[t]["chance"] <= 4 / fig["map_frames"] + 1e-9
+
+
+def test_an_unknown_retrieval_protocol_exits_2(tmp_path) -> None:
+    code, out = _eval(
+        "--retrieval", "--protocol", "sparse", "--scene", "a=tum:/nowhere", "--out", str(tmp_path)
+    )
+    assert code == 2 and "'dense' or 'database'" in out
