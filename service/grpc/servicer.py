@@ -49,6 +49,7 @@ log = logging.getLogger("placerec.grpc")
 T = TypeVar("T")
 REQUEST_ID_KEY = "x-request-id"
 TRANSPORT = "grpc"
+DEADLINE_SLACK_S = 0.1
 
 
 @dataclasses.dataclass
@@ -63,9 +64,12 @@ class _Call:
     code: str = "OK"
 
     def cancelled_code(self) -> str:
-        """What a cancellation means: grpc.aio cancels the handler itself when the deadline passes."""
+        """What a cancellation means: grpc.aio cancels the handler itself when the deadline passes, and
+        the client cancels the call at its own deadline, which is earlier than ours by the request's
+        transit and queueing time (the grpc-timeout header counts from when the client sent it), so a
+        cancellation within DEADLINE_SLACK_S of our deadline is the deadline too."""
         left = self.deadline.remaining()
-        return "DEADLINE_EXCEEDED" if left is not None and left <= 0 else "CANCELLED"
+        return "DEADLINE_EXCEEDED" if left is not None and left <= DEADLINE_SLACK_S else "CANCELLED"
 
 
 class PlaceRecognitionServicer(pb_grpc.PlaceRecognitionServicer):

@@ -312,6 +312,21 @@ def test_a_stream_past_its_deadline_ends_with_deadline_exceeded(grpc_server, adm
     assert "code=DEADLINE_EXCEEDED" in line, line
 
 
+def test_a_stream_the_client_cancels_long_before_its_deadline_is_logged_cancelled(
+    grpc_server, admin, errors_map
+) -> None:
+    metadata = admin.metadata + (("x-request-id", "cancel-probe-1"),)
+    requests = (
+        pb.LocalizeRequest(map_id="errs", frame=corner_frame(pose=False), request_id=str(i))
+        for i in range(20_000)
+    )
+    call = admin.stub.LocalizeStream(requests, metadata=metadata, timeout=60.0)
+    next(call)  # one answer, then the client gives up with ~60 s left
+    call.cancel()
+    line = grpc_server.wait_for_log(r"grpc LocalizeStream request_id=cancel-probe-1 code=")
+    assert "code=CANCELLED" in line, line
+
+
 def _answered_localizes(rest_url: str) -> float:
     """placerec_localize_status_total summed over statuses: queries the recognizer finished."""
     import httpx
