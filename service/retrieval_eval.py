@@ -34,8 +34,8 @@ the (query, map frame) and (map frame, other map frame) pairs, their AUC
 (the probability that a positive scores above a negative) and histogram (descriptor_cosines.png), and
 Recall@1..20 of global vs served over the whole map (recall_at_k.png).
 
-Ranking choice (``--choose-ranking-on NAME``): among global, local, fused@w and the two verified orders, the order with the
-highest mean R@1 over the three thresholds on the named (validation) scenes, among the orders never
+Ranking choice (``--choose-ranking-on NAME``): among global, local, fused@w and the verified-first
+orders, the order with the highest mean R@1 over the three thresholds on the named (validation) scenes, among the orders never
 below global at any threshold there; global always qualifies and wins ties, so the served order is never
 worse than retrieval on the validation scene. ``--write-ranking`` writes it into the model folder
 (model.ranking.write_ranking), with the figures it rests on.
@@ -126,7 +126,9 @@ class SceneScores:
     rerank_ms: list[float]
     # Descriptor quality also over the map's own frame pairs (i != j): a sequence without a loop has few
     # query positives, while neighbouring map frames overlap well.
-    pair_coverage: np.ndarray  # [P] coverage of every (query or map frame, other map frame) pair
+    pair_coverage: (
+        np.ndarray
+    )  # [P] coverage of every (query or map frame, other map frame) pair; NaN across scenes
     pair_cosine: np.ndarray  # [P]
     # The pose stage on the "global" and on the "local" order: per query the map index of the candidate
     # whose keypoints gave the pose (-1: no keypoint pose) and whether that answer was LOCALIZED.
@@ -153,9 +155,7 @@ def ordered(scores: SceneScores, cfg: RankingConfig) -> np.ndarray:
         return order
     if cfg.mode not in scores.verified:
         # The protocol runs the pose stage on these orders only (each verifies its own first candidates).
-        raise ValueError(
-            f"the dense protocol measures verified_first on the {sorted(scores.verified)} orders only"
-        )
+        raise ValueError(f"the protocol measures verified_first on the {sorted(scores.verified)} orders only")
     verified = scores.verified[cfg.mode]
     promote = verified >= 0
     if cfg.verified_first == "localized":
@@ -377,12 +377,12 @@ def _score_scene(
         for match in res.matches:
             k = col[match.frame_id]
             if k != j:
-                # Frames of two scenes share no place (their world frames are unrelated).
+                # Frames of two scenes share no place and are no same-room pair (NaN: in neither group).
                 same = frames.scenes[j] == frames.scenes[k]
-                pair_cov.append(coverage(map_vox[j], map_vox[k]) if same else 0.0)
+                pair_cov.append(coverage(map_vox[j], map_vox[k]) if same else np.nan)
                 pair_cos.append(match.global_score)
     covs_a, cos_a = np.asarray(covs), np.asarray(cosines)
-    pair_cov += list(covs_a.ravel())
+    pair_cov += list(np.where(own, covs_a, np.nan).ravel())
     pair_cos += list(cos_a.ravel())
     progress(f"{name}: {m} map frames ({sum(own)} of the scene), {len(query_ids)} queries")
     return SceneScores(
