@@ -164,6 +164,13 @@ def _eval(*args: str) -> tuple[int, str]:
     return result.exit_code, result.output
 
 
+def _retrieval_report(out, *args: str) -> dict:
+    """`placerec eval --retrieval ARGS --out OUT` (it must succeed) and its report."""
+    code, text = _eval("--retrieval", *args, "--out", str(out))
+    assert code == 0, text
+    return json.loads((out / "report.json").read_text())
+
+
 def test_retrieval_and_pose_together_exit_2() -> None:
     code, out = _eval("--retrieval", "--pose", "--scene", "a=tum:/nowhere")
     assert code == 2 and "--retrieval and --pose" in out
@@ -183,8 +190,8 @@ def test_a_real_run_writes_the_chosen_ranking_and_the_service_follows_it(
     shutil.copytree(trained_model, model)
     seq = shared_data / "tum/rgbd_dataset_freiburg3_cabinet_keyframes"
     out = tmp_path / "report"
-    code, text = _eval(
-        "--retrieval",
+    report = _retrieval_report(
+        out,
         "--scene",
         f"cabinet=tum:{seq}",
         "--choose-ranking-on",
@@ -192,11 +199,7 @@ def test_a_real_run_writes_the_chosen_ranking_and_the_service_follows_it(
         "--write-ranking",
         "--model-dir",
         str(model),
-        "--out",
-        str(out),
     )
-    assert code == 0, text
-    report = json.loads((out / "report.json").read_text())
     fig = report["results"]["cabinet"]
     assert fig["map_frames"] == 12 and fig["queries"] == 6  # 58 frames: 0..33 step 3; 35..57 step 4
     sidecar = json.loads((model / "reranker.onnx.json").read_text())
@@ -280,22 +283,11 @@ def test_the_database_protocol_maps_the_dominating_keyframes_beside_procedural_d
     """fr3/cabinet as `placerec eval --data` splits it (38 keyframes: 4 database frames, 34 queries),
     served, with one procedural scene's database frames in the map; a distractor is never a positive."""
     seq = shared_data / "tum/rgbd_dataset_freiburg3_cabinet_keyframes"
-    out = tmp_path / "report"
-    code, text = _eval(
-        "--retrieval",
-        "--protocol",
-        "database",
-        "--procedural-distractors",
-        "1",
-        "--scene",
-        f"cabinet=tum:{seq}",
-        "--model-dir",
-        str(model_dir),
-        "--out",
-        str(out),
+    report = _retrieval_report(
+        tmp_path / "report",
+        *("--protocol", "database", "--procedural-distractors", "1"),
+        *("--scene", f"cabinet=tum:{seq}", "--model-dir", str(model_dir)),
     )
-    assert code == 0, text
-    report = json.loads((out / "report.json").read_text())
     assert report["protocol"]["name"] == "DatabaseProtocol" and report["protocol"]["distractors"] == 1
     fig = report["results"]["cabinet"]
     assert fig["queries"] == 34 and fig["map_frames"] > 4
