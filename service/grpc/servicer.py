@@ -328,7 +328,9 @@ class PlaceRecognitionServicer(pb_grpc.PlaceRecognitionServicer):
                     slots.release()
                 yield response
             call.deadline.check("the end of the stream")
-        except asyncio.CancelledError:
+        except (asyncio.CancelledError, GeneratorExit):
+            # A call cancelled (or past its deadline) while this generator waits at its `yield` is closed
+            # there: GeneratorExit, not CancelledError; the call was not answered OK either way.
             if call is not None:
                 call.code = call.cancelled_code()
             raise
