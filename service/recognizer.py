@@ -711,10 +711,12 @@ class Recognizer:
         with watch.stage("fetch"), _store_errors():
             geometry = view.fetch_geometry(wanted) if wanted else None
         row = {fid: j for j, fid in enumerate(wanted)}
-        matches = [
-            Match(fid, float(scores[i]), float(global_scores[i]), _pose16(geometry.poses[row[fid]]))
-            for i, fid in zip(order, top_ids, strict=True)
-        ]
+
+        def match(i: int) -> Match:
+            fid = ids[i]
+            return Match(fid, float(scores[i]), float(global_scores[i]), _pose16(geometry.poses[row[fid]]))
+
+        matches = [match(i) for i in order]
         threshold = self.config.localize_threshold if rerank else self.config.global_threshold
         pose: PoseOutcome | None = None
         if return_pose and geometry is not None:
@@ -774,7 +776,9 @@ class Recognizer:
             and pose.candidate is not None
             and (promote == "pose" or (promote == "localized" and localized))
         ):
-            matches = self._verified_first(matches, pose.candidate, ids, scores, global_scores, geometry, row)
+            # The verified frame leads; one beyond top_k (verification reads past it) pushes the last out.
+            rest = [mt for mt in matches if mt.frame_id != pose.candidate]
+            matches = [match(ids.index(pose.candidate)), *rest[: len(matches) - 1]]
         timing = watch.total()
         self.metrics.observe_stages("localize", timing)
         self.metrics.localize_status.labels(status).inc()
@@ -809,28 +813,6 @@ class Recognizer:
             reasons=list(reasons),
             evidence=evidence,
         )
-
-    @staticmethod
-    def _verified_first(
-        matches: list[Match],
-        candidate: str,
-        ids: list[str],
-        scores: np.ndarray,
-        global_scores: np.ndarray,
-        geometry: Geometry,
-        row: dict[str, int],
-    ) -> list[Match]:
-        """`matches` with the verified `candidate` first (the ranking's verified_first); one it did not
-        hold (a verified candidate beyond top_k) takes the front and the last match drops out."""
-        rest = [mt for mt in matches if mt.frame_id != candidate]
-        if len(rest) < len(matches):
-            first = next(mt for mt in matches if mt.frame_id == candidate)
-            return [first, *rest]
-        i = ids.index(candidate)
-        first = Match(
-            candidate, float(scores[i]), float(global_scores[i]), _pose16(geometry.poses[row[candidate]])
-        )
-        return [first, *rest[: len(matches) - 1]]
 
     def _centre_pose(
         self,

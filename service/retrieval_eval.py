@@ -247,8 +247,6 @@ def choose_ranking(scenes: list[SceneScores]) -> tuple[str, RankingConfig, dict[
 
 
 def _dense_frames(spec: SceneSpec, proto: DenseProtocol) -> _SceneFrames:
-    if spec.query_source is not None:
-        raise SceneSpecError(f"{spec.name}: the dense protocol splits one sequence (no '+QUERY' part)")
     src = open_source(*spec.map_source)
     map_idx, query_idx = proto.split(len(src))
     if len(map_idx) < 2 or not query_idx:
@@ -262,8 +260,6 @@ def _dense_frames(spec: SceneSpec, proto: DenseProtocol) -> _SceneFrames:
 
 
 def _database_frames(spec: SceneSpec, distractors: _Distractors) -> _SceneFrames:
-    if spec.query_source is not None:
-        raise SceneSpecError(f"{spec.name}: the database protocol splits one sequence (no '+QUERY' part)")
     src = open_source(*spec.map_source)
     frames = [src[i] for i in range(len(src))]
     vox = [frame_voxel_set(f) for f in frames]
@@ -424,6 +420,11 @@ def evaluate_retrieval(
         raise SceneSpecError(f"--choose-ranking-on names no --scene: {', '.join(unknown)}")
     if write and not choose_on:
         raise SceneSpecError("--write-ranking needs --choose-ranking-on (the validation scenes)")
+    for spec in scenes:
+        if spec.query_source is not None:
+            raise SceneSpecError(
+                f"{spec.name}: the retrieval protocols split one sequence (no '+QUERY' part)"
+            )
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="placerec-retrieval-") as tmp:
