@@ -15,7 +15,11 @@ the service then skips the reranker.
 RGB-D keypoints: "pose" lists first the candidate whose keypoints gave the pose (the most RANSAC
 inliers), "localized" does so only when the answer is LOCALIZED, "never" keeps the score order. Geometry
 measures overlap where the learned scores, among a dense map's near-duplicates, barely do
-(service/retrieval_eval.py measures and chooses it like the modes).
+(service/retrieval_eval.py measures and chooses it like the modes). ``pose_order`` says what that
+reorder is: "verified" moves the verified candidate to the front; "overlap" orders all retrieved
+candidates by how much of the query's view each holds under the estimated pose (the share of the
+query's points with a stored point of the candidate within ~5 cm, model.geometry.overlap.shared_view;
+ties keep the score order) — the ground truth of place recognition is that overlap.
 
 numpy only: the service imports this module without torch.
 """
@@ -36,6 +40,8 @@ RankingMode = Literal["local", "fused", "global"]
 MODES: tuple[str, ...] = ("local", "fused", "global")
 VerifiedFirst = Literal["never", "pose", "localized"]
 VERIFIED_FIRST: tuple[str, ...] = ("never", "pose", "localized")
+PoseOrder = Literal["verified", "overlap"]
+POSE_ORDERS: tuple[str, ...] = ("verified", "overlap")
 
 
 @dataclass(frozen=True)
@@ -43,11 +49,13 @@ class RankingConfig:
     """mode: "local" (r_s), "fused" (global_weight * cosine + (1 - global_weight) * r_s) or "global" (cosine).
     global_weight: w of the fused score; the authors' clamp range [0.1, 0.9] is enforced, since a
         weight outside it makes one of the two scores irrelevant (use another mode for that).
-    verified_first: whether the keypoint-verified candidate moves to the front (module docstring)."""
+    verified_first: when the pose stage reorders the candidates: "never", "pose" or "localized".
+    pose_order: how it does: "verified" (that candidate first) or "overlap" (module docstring)."""
 
     mode: RankingMode = "local"
     global_weight: float = 0.5
     verified_first: VerifiedFirst = "never"
+    pose_order: PoseOrder = "verified"
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -56,6 +64,12 @@ class RankingConfig:
             raise ValueError(f"global_weight must be in [0.1, 0.9], got {self.global_weight}")
         if self.verified_first not in VERIFIED_FIRST:
             raise ValueError(f"verified_first must be one of {VERIFIED_FIRST}, got {self.verified_first!r}")
+        if self.pose_order not in POSE_ORDERS:
+            raise ValueError(f"pose_order must be one of {POSE_ORDERS}, got {self.pose_order!r}")
+        if self.pose_order == "overlap" and self.verified_first == "never":
+            raise ValueError(
+                "pose_order 'overlap' needs verified_first 'pose' or 'localized' (when to reorder)"
+            )
 
 
 def final_scores(global_cos: np.ndarray, local: np.ndarray, cfg: RankingConfig) -> np.ndarray:

@@ -4,7 +4,8 @@
     localize: decode -> preprocess -> embed -> search (FAISS, top_n) -> rerank top_n in one CSCC batch
               (ONNX), ordered as the model's reranker sidecar says (model.ranking: the CSCC score, or
               that fused with the global cosine) -> pose of the best candidates -> decision; a ranking
-              with verified_first then lists the candidate that verified the pose first
+              with verified_first then lists the candidate that verified the pose first, or (pose_order
+              "overlap") orders the retrieved candidates by their estimated overlap with the query
 
 Built once at start-up with `Recognizer.open(settings)` (never at import). Maps are opened on first use
 and kept open; each has one writer at a time (the store's lock) and any number of concurrent readers.
@@ -40,6 +41,7 @@ from index.view import Centres, Geometry
 from model.geometry.errors import GeometryError, TooLittleGeometryError
 from model.geometry.fastgeom import kernels_in_use
 from model.geometry.frame import Intrinsics, RGBDFrame
+from model.geometry.overlap import shared_view
 from model.geometry.preprocess import NetworkInput, preprocess_frame, preprocess_points
 from model.geometry.registration import RejectionConfig
 from model.geometry.registration.keypoint_pose import KeypointCandidate
@@ -155,6 +157,28 @@ def _store_errors() -> Iterator[None]:
 
 # What one frame of an ingest batch can be rejected for; anything else ends the whole request.
 _FRAME_ERRORS = (InvalidInput, TooLarge)
+
+
+def _by_overlap(
+    pose: PoseOutcome,
+    net: NetworkInput,
+    geometry: Geometry,
+    row: dict[str, int],
+    ids: list[str],
+    ranked: np.ndarray,
+) -> list[int]:
+    """Indices into ids, every retrieved candidate ordered by the share of the query's points (under
+    its estimated pose) that the candidate's stored points hold (model.geometry.overlap.shared_view),
+    ties in score order `ranked`."""
+    assert pose.pose is not None
+    query_pose = np.asarray(pose.pose, dtype=np.float64).reshape(4, 4)
+    query = np.asarray(net.xyz, dtype=np.float64) @ query_pose[:3, :3].T + query_pose[:3, 3]
+    frames = []
+    for i in ranked:
+        cam, cand_pose = geometry.points[row[ids[i]]][:, 0:3].astype(np.float64), geometry.poses[row[ids[i]]]
+        frames.append(cam @ cand_pose[:3, :3].T + cand_pose[:3, 3])
+    share = shared_view(query, frames)
+    return [int(ranked[j]) for j in np.argsort(-share, kind="stable")]
 
 
 def _timed(fn: Callable[..., Any], *args: Any) -> tuple[Any, float]:
@@ -701,8 +725,10 @@ class Recognizer:
         order = ranked[:top_k]
         top_ids = [ids[i] for i in order]
         verify_ids = [ids[i] for i in ranked[: self.pose_step.verification.candidates]] if return_pose else []
-        # Poses (and stored points, for the pose stage) of the matches and the verified candidates only.
-        wanted = list(dict.fromkeys(top_ids + verify_ids))
+        # Poses (and stored points, for the pose stage) of the matches and the verified candidates only;
+        # of every retrieved candidate where the pose may reorder them all by overlap.
+        by_overlap = return_pose and self.runtime.ranking.pose_order == "overlap"
+        wanted = list(dict.fromkeys(top_ids + verify_ids + (ids if by_overlap else [])))
         # The candidates' keypoints are read on a helper while this thread reads their geometry (Lance
         # releases the GIL in its reads).
         pending_stored = None
@@ -776,9 +802,14 @@ class Recognizer:
             and pose.candidate is not None
             and (promote == "pose" or (promote == "localized" and localized))
         ):
-            # The verified frame leads; one beyond top_k (verification reads past it) pushes the last out.
-            rest = [mt for mt in matches if mt.frame_id != pose.candidate]
-            matches = [match(ids.index(pose.candidate)), *rest[: len(matches) - 1]]
+            if by_overlap:
+                with watch.stage("overlap"):
+                    order = _by_overlap(pose, net, geometry, row, ids, ranked)[: len(matches)]
+                matches = [match(i) for i in order]
+            else:
+                # The verified frame leads; one beyond top_k (verification reads past it) pushes the last out.
+                rest = [mt for mt in matches if mt.frame_id != pose.candidate]
+                matches = [match(ids.index(pose.candidate)), *rest[: len(matches) - 1]]
         timing = watch.total()
         self.metrics.observe_stages("localize", timing)
         self.metrics.localize_status.labels(status).inc()
@@ -878,6 +909,7 @@ class Recognizer:
                 "mode": ranking.mode,
                 "global_weight": ranking.global_weight if ranking.mode == "fused" else None,
                 "verified_first": ranking.verified_first,
+                "pose_order": ranking.pose_order,
                 "source": "model",
                 "chosen_on": sorted(chosen.get("scenes", {})),
                 "date": chosen.get("date"),

@@ -24,7 +24,12 @@ candidates, compared on the same queries:
   global+pose       the global order with the candidate whose keypoints gave the pose first (the
                     served pose stage on the global order: keypoint verification of its first 5)
   global+localized  the same, only for queries the service answers LOCALIZED
-  local+pose, local+localized   the same on the r_s order (the pose stage verifying its first 5)
+  local+pose, local+localized, fused@w+pose, fused@w+localized
+                    the same on the r_s and fused orders (the pose stage verifying their first 5)
+  X+pose_overlap, X+localized_overlap
+                    score order X, then (whenever there is a keypoint pose / only for LOCALIZED answers)
+                    every candidate by its estimated overlap with the query under the pose, as the
+                    service orders them with pose_order "overlap" (model.ranking)
   served      the order the model folder ships (its reranker sidecar's ranking)
   best_of_n   a perfect reranker of the top_n candidates (the upper bound of any reranker)
   chance      R@1 of a random map frame (the mean share of positives)
@@ -34,10 +39,12 @@ the (query, map frame) and (map frame, other map frame) pairs, their AUC
 (the probability that a positive scores above a negative) and histogram (descriptor_cosines.png), and
 Recall@1..20 of global vs served over the whole map (recall_at_k.png).
 
-Ranking choice (``--choose-ranking-on NAME``): among global, local, fused@w and the verified-first
-orders, the order with the highest mean R@1 over the three thresholds on the named (validation) scenes, among the orders never
-below global at any threshold there; global always qualifies and wins ties, so the served order is never
-worse than retrieval on the validation scene. ``--write-ranking`` writes it into the model folder
+Ranking choice (``--choose-ranking-on NAME``): among global, local, fused@w and the pose-stage orders,
+the order with the highest mean R@1 over the three thresholds on the named (validation) scenes, among
+the orders never below global at any threshold there; orders tied on it are told apart by the mean
+ground-truth coverage of their first answer (``first_coverage``: R@1 at three thresholds quantises
+it), and global always qualifies and wins exact ties, so the served order is never worse than
+retrieval on the validation scene. ``--write-ranking`` writes it into the model folder
 (model.ranking.write_ranking), with the figures it rests on.
 """
 
@@ -130,20 +137,52 @@ class SceneScores:
         np.ndarray
     )  # [P] coverage of every (query or map frame, other map frame) pair; NaN across scenes
     pair_cosine: np.ndarray  # [P]
-    # The pose stage on the "global" and on the "local" order: per query the map index of the candidate
-    # whose keypoints gave the pose (-1: no keypoint pose) and whether that answer was LOCALIZED.
-    verified: dict[str, np.ndarray]  # mode -> [Q] int
-    verified_localized: dict[str, np.ndarray]  # mode -> [Q] bool
+    # The pose stage on each score order (order_key): per query the map index of the candidate whose
+    # keypoints gave the pose (-1: no keypoint pose) and whether that answer was LOCALIZED.
+    verified: dict[str, np.ndarray]  # order key -> [Q] int
+    verified_localized: dict[str, np.ndarray]  # order key -> [Q] bool
+    # The served order with pose_order "overlap" after the pose stage on each score order: [Q, n] map
+    # indices; a row of -1 where there was no keypoint pose.
+    overlap_order: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
+
+
+def score_orders() -> dict[str, RankingConfig]:
+    """The score orders (no verified-first), by order key; global first."""
+    out = {"global": RankingConfig(mode="global"), "local": RankingConfig(mode="local")}
+    out.update({f"fused@{w:.1f}": RankingConfig(mode="fused", global_weight=w) for w in FUSED_WEIGHTS})
+    return out
+
+
+def order_key(cfg: RankingConfig) -> str:
+    """The name of cfg's score order: "global", "local" or "fused@w"."""
+    return f"fused@{cfg.global_weight:.1f}" if cfg.mode == "fused" else cfg.mode
 
 
 def ranking_candidates() -> dict[str, RankingConfig]:
     """Every order the choice considers, global first (it wins ties)."""
-    out = {"global": RankingConfig(mode="global"), "local": RankingConfig(mode="local")}
-    out.update({f"fused@{w:.1f}": RankingConfig(mode="fused", global_weight=w) for w in FUSED_WEIGHTS})
-    for mode in ("global", "local"):
-        out[f"{mode}+pose"] = RankingConfig(mode=mode, verified_first="pose")
-        out[f"{mode}+localized"] = RankingConfig(mode=mode, verified_first="localized")
+    orders = score_orders()
+    out = dict(orders)
+    for key, cfg in orders.items():
+        for first in ("pose", "localized"):
+            out[f"{key}+{first}"] = dataclasses.replace(cfg, verified_first=first)
+        for first in ("pose", "localized"):
+            out[f"{key}+{first}_overlap"] = dataclasses.replace(
+                cfg, verified_first=first, pose_order="overlap"
+            )
     return out
+
+
+def measured_candidates(scenes: list[SceneScores]) -> dict[str, RankingConfig]:
+    """The orders of ranking_candidates that every scene measured (a verified-first order needs the
+    pose stage on its score order)."""
+    return {
+        name: cfg
+        for name, cfg in ranking_candidates().items()
+        if cfg.verified_first == "never"
+        or all(
+            order_key(cfg) in (s.overlap_order if cfg.pose_order == "overlap" else s.verified) for s in scenes
+        )
+    }
 
 
 def ordered(scores: SceneScores, cfg: RankingConfig) -> np.ndarray:
@@ -153,13 +192,23 @@ def ordered(scores: SceneScores, cfg: RankingConfig) -> np.ndarray:
     order = np.take_along_axis(scores.candidates, np.argsort(-final, axis=1, kind="stable"), axis=1)
     if cfg.verified_first == "never":
         return order
-    if cfg.mode not in scores.verified:
+    key = order_key(cfg)
+    if key not in scores.verified:
         # The protocol runs the pose stage on these orders only (each verifies its own first candidates).
         raise ValueError(f"the protocol measures verified_first on the {sorted(scores.verified)} orders only")
-    verified = scores.verified[cfg.mode]
+    verified = scores.verified[key]
     promote = verified >= 0
     if cfg.verified_first == "localized":
-        promote &= scores.verified_localized[cfg.mode]
+        promote &= scores.verified_localized[key]
+    if cfg.pose_order == "overlap":
+        if key not in scores.overlap_order:
+            raise ValueError(
+                f"the protocol measures the overlap order on {sorted(scores.overlap_order)} only"
+            )
+        rows = scores.overlap_order[key]
+        for q in np.flatnonzero(promote & (rows[:, 0] >= 0)):
+            order[q] = rows[q]
+        return order
     for q in np.flatnonzero(promote):
         v = verified[q]
         order[q] = np.concatenate([[v], order[q][order[q] != v]])
@@ -178,7 +227,7 @@ def recall(scores: SceneScores, order: np.ndarray, threshold: float, k: int) -> 
 
 def scene_figures(scores: SceneScores, served: RankingConfig) -> dict[str, Any]:
     """R@1 / R@3 per order and threshold, chance, best_of_n, descriptor AUC and timings of one scene."""
-    orders = {name: ordered(scores, cfg) for name, cfg in ranking_candidates().items()}
+    orders = {name: ordered(scores, cfg) for name, cfg in measured_candidates([scores]).items()}
     orders["served"] = ordered(scores, served)
     out: dict[str, Any] = {"map_frames": len(scores.map_ids), "queries": len(scores.query_ids)}
     for t in THRESHOLDS:
@@ -224,26 +273,38 @@ def _auc(pos: np.ndarray, neg: np.ndarray) -> float | None:
 def choose_ranking(scenes: list[SceneScores]) -> tuple[str, RankingConfig, dict[str, Any]]:
     """The order of the module docstring's choice on `scenes` (queries pooled), with its figures."""
     figures: dict[str, dict[str, float]] = {}
-    for name, cfg in ranking_candidates().items():
-        per_t = {}
-        for t in THRESHOLDS:
+    keys = [f"{int(t * 100)}" for t in THRESHOLDS]
+    candidates = measured_candidates(scenes)
+    for name, cfg in candidates.items():
+        per_t: dict[str, float] = {}
+        orders = [ordered(s, cfg) for s in scenes]
+        for key, t in zip(keys, THRESHOLDS, strict=True):
             hits, counted = 0.0, 0
-            for s in scenes:
-                r, n = recall(s, ordered(s, cfg), t, 1)
+            for s, order in zip(scenes, orders, strict=True):
+                r, n = recall(s, order, t, 1)
                 if n:
                     hits, counted = hits + r * n, counted + n
-            per_t[f"{int(t * 100)}"] = hits / counted if counted else float("nan")
+            per_t[key] = hits / counted if counted else float("nan")
+        first = [
+            np.take_along_axis(s.coverage, o[:, :1], axis=1).ravel()
+            for s, o in zip(scenes, orders, strict=True)
+        ]
+        per_t["first_coverage"] = float(np.concatenate(first).mean())
         figures[name] = per_t
+
+    def merit(per_t: dict[str, float]) -> tuple[float, float]:
+        return float(np.nanmean([per_t[k] for k in keys])), per_t["first_coverage"]
+
     base = figures["global"]
     best = "global"
     for name, per_t in figures.items():
-        never_worse = all(per_t[k] >= base[k] - 1e-12 for k in base if np.isfinite(base[k]))
-        if (
-            never_worse
-            and np.nanmean(list(per_t.values())) > np.nanmean(list(figures[best].values())) + 1e-12
+        never_worse = all(per_t[k] >= base[k] - 1e-12 for k in keys if np.isfinite(base[k]))
+        (mean, cov), (best_mean, best_cov) = merit(per_t), merit(figures[best])
+        if never_worse and (
+            mean > best_mean + 1e-12 or (abs(mean - best_mean) <= 1e-12 and cov > best_cov + 1e-12)
         ):
             best = name
-    return best, ranking_candidates()[best], figures
+    return best, candidates[best], figures
 
 
 def _dense_frames(spec: SceneSpec, proto: DenseProtocol) -> _SceneFrames:
@@ -326,9 +387,16 @@ class _SceneFrames:
 
 
 def _score_scene(
-    rec: Recognizer, name: str, frames: _SceneFrames, top_n: int, progress: Callable[[str], None]
+    rec: Recognizer,
+    posers: dict[str, Recognizer],
+    name: str,
+    frames: _SceneFrames,
+    top_n: int,
+    progress: Callable[[str], None],
 ) -> SceneScores:
-    """Ingest the map, localize every query, and score (a distractor is never a positive)."""
+    """Ingest the map, localize every query, and score (a distractor is never a positive). `rec` ranks
+    by r_s; posers[key] is the recognizer of the score order `key` whose pose stage is measured (the
+    same store)."""
     map_frames, map_vox, src = frames.map_frames, frames.map_voxels, frames.source
     own = [tag == name for tag in frames.scenes]
     build_map(rec, name, map_frames)
@@ -337,8 +405,9 @@ def _score_scene(
     m = len(map_ids)
     n = min(top_n, m)
     covs, cosines, cands, locals_, query_ids, embed_ms, rerank_ms = [], [], [], [], [], [], []
-    verified: dict[str, list[int]] = {"global": [], "local": []}
-    verified_localized: dict[str, list[bool]] = {"global": [], "local": []}
+    verified: dict[str, list[int]] = {key: [] for key in posers}
+    verified_localized: dict[str, list[bool]] = {key: [] for key in posers}
+    overlap_order: dict[str, list[list[int]]] = {key: [] for key in posers}
     for i in frames.query_idx:
         q = src[i]
         vox = frames.query_voxels[i] if i in frames.query_voxels else frame_voxel_set(q)
@@ -358,13 +427,17 @@ def _score_scene(
         query_ids.append(q.frame_id)
         embed_ms.append(res.timing_ms.get("embed", 0.0))
         rerank_ms.append(res.timing_ms.get("rerank", 0.0) * n / m)
-        # The served pose stage on the global order (rerank=False) and on the r_s order, as a map server
-        # answers with either ranking.
-        for mode, reranked in (("global", False), ("local", True)):
-            posed = rec.localize(name, frame_input(q, with_pose=False), top_n=n, rerank=reranked)
+        # The served pose stage on each score order, as a map server answers with that ranking (the
+        # global one skips the reranker); its posers order by overlap after a keypoint pose.
+        for key, poser in posers.items():
+            posed = poser.localize(
+                name, frame_input(q, with_pose=False), top_n=n, top_k=n, rerank=key != "global"
+            )
             keypoint_pose = posed.evidence is not None and posed.evidence.method == "keypoints"
-            verified[mode].append(col[posed.pose_candidate] if keypoint_pose and posed.pose_candidate else -1)
-            verified_localized[mode].append(posed.status == LOCALIZED)
+            has_pose = keypoint_pose and posed.pose_candidate is not None
+            verified[key].append(col[posed.pose_candidate] if has_pose else -1)
+            verified_localized[key].append(posed.status == LOCALIZED)
+            overlap_order[key].append([col[m.frame_id] for m in posed.matches] if has_pose else [-1] * n)
     pair_cov, pair_cos = [], []
     for j, f in enumerate(map_frames):
         res = rec.localize(
@@ -395,6 +468,7 @@ def _score_scene(
         np.asarray(pair_cos),
         {mode: np.asarray(v, dtype=np.int64) for mode, v in verified.items()},
         {mode: np.asarray(v, dtype=bool) for mode, v in verified_localized.items()},
+        {key: np.asarray(v, dtype=np.int64).reshape(len(query_ids), n) for key, v in overlap_order.items()},
     )
 
 
@@ -432,13 +506,18 @@ def evaluate_retrieval(
         served = Recognizer.open(settings)
         try:
             shipped = served.runtime.ranking
-            local = Recognizer(
-                served.runtime.with_ranking(RankingConfig(mode="local")),
-                served.store,
-                served.config,
-                served.metrics,
-                served.pose_step,
-            )
+            posers = {
+                key: Recognizer(
+                    served.runtime.with_ranking(
+                        dataclasses.replace(cfg, verified_first="pose", pose_order="overlap")
+                    ),
+                    served.store,
+                    served.config,
+                    served.metrics,
+                    served.pose_step,
+                )
+                for key, cfg in score_orders().items()
+            }
             if isinstance(proto, DatabaseProtocol):
                 distractors = procedural_distractors(proto)
                 progress(
@@ -447,7 +526,10 @@ def evaluate_retrieval(
                 frames = {s.name: _database_frames(s, distractors) for s in scenes}
             else:
                 frames = {s.name: _dense_frames(s, proto) for s in scenes}
-            scores = {n: _score_scene(local, n, f, proto.top_n, progress) for n, f in frames.items()}
+            scores = {
+                n: _score_scene(posers["local"], posers, n, f, proto.top_n, progress)
+                for n, f in frames.items()
+            }
         finally:
             served.close()
     chosen = None
@@ -462,7 +544,8 @@ def evaluate_retrieval(
                 },
                 "protocol": {"name": type(proto).__name__, **dataclasses.asdict(proto)},
                 "r1": figures,
-                "rule": "highest mean R@1 over overlap > 20/40/60 % among orders never below global",
+                "rule": "highest mean R@1 over overlap > 20/40/60 % among orders never below global; "
+                "ties by the mean coverage of the first answer",
                 "date": time.strftime("%Y-%m-%d"),
                 "command": command,
             }
@@ -532,8 +615,8 @@ def report_table(report: dict[str, Any]) -> str:
     lines = [
         "| scene | overlap > | queries | chance R@1 | global R@1 / R@3 | CSCC (local) R@1 / R@3 | "
         "global, verified first (pose / localized) R@1 | CSCC, verified first (pose / localized) R@1 | "
-        "served R@1 / R@3 | best of top-n |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "global, by overlap under the pose (pose / localized) R@1 | served R@1 / R@3 | best of top-n |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for scene, fig in report["results"].items():
         for t in THRESHOLDS:
@@ -544,6 +627,7 @@ def report_table(report: dict[str, Any]) -> str:
                 f"{b['local']['r1']:.3f} / {b['local']['r3']:.3f} | "
                 f"{b['global+pose']['r1']:.3f} / {b['global+localized']['r1']:.3f} | "
                 f"{b['local+pose']['r1']:.3f} / {b['local+localized']['r1']:.3f} | "
+                f"{b['global+pose_overlap']['r1']:.3f} / {b['global+localized_overlap']['r1']:.3f} | "
                 f"{b['served']['r1']:.3f} / {b['served']['r3']:.3f} | {b['best_of_n']:.3f} |"
             )
     return "\n".join(lines)

@@ -13,7 +13,8 @@
       "producer": {"placerec": "0.1.0", "torch": "...", "onnx": "..."},
       "verification": null | {"frames" | "candidates": n, "max_abs_diff": 1e-6, "tolerance": 1e-4},
       "ranking": {"mode": "local" | "fused" | "global", "global_weight": 0.5,
-                  "verified_first": "never" | "pose" | "localized"}   (reranker only; model.ranking)
+                  "verified_first": "never" | "pose" | "localized",
+                  "pose_order": "verified" | "overlap"}   (reranker only; model.ranking)
     }
 
 The serving runtime reads this format without importing model.export (service.runtime.model_files

@@ -166,3 +166,52 @@ def visible_fraction(
         return 0.0
     mask = observed_by(voxel_centres(keys, voxel), pose, intrinsics, depth_metres, tol)
     return float(np.count_nonzero(mask)) / keys.size
+
+
+# 3 x 3 x 3 neighbourhood offsets of a packed key (cells are packed as x << 42 | y << 21 | z).
+_NEIGHBOURS = np.array(
+    [(dx << (2 * _BITS)) + (dy << _BITS) + dz for dx in (-1, 0, 1) for dy in (-1, 0, 1) for dz in (-1, 0, 1)],
+    dtype=np.int64,
+)
+
+
+def shared_view(
+    query_world: np.ndarray, frames_world: list[np.ndarray], voxel: float = OVERLAP_VOXEL
+) -> np.ndarray:
+    """Share [N] float64 of the query's points that each of N frames holds a point near: a point counts
+    for frame k when one of frame k's points falls in its voxel or one of the 26 around it (within
+    `voxel` metres always, 2 sqrt(3) voxel at most).
+
+    query_world [P x 3], frames_world N arrays [P_k x 3]: world (map) points, e.g. a query's points under
+    its estimated pose and the stored points of retrieved frames under their poses. The coverage of
+    the query by each frame, estimated from sparse points rather than voxel sets of full depth (which
+    the map does not store); 0 for an empty query. One sorted pass over all frames' voxels: a bit mask of
+    the frames (64 per pass) holding each voxel, looked up for the query's 27 neighbour keys.
+    """
+    query_world = np.asarray(query_world, dtype=np.float64)
+    if query_world.ndim != 2 or query_world.shape[1] != 3:
+        raise GeometryError(f"query_world must be [P x 3], got shape {query_world.shape}")
+    out = np.zeros(len(frames_world))
+    if not len(query_world) or not frames_world:
+        return out
+    near = (world_voxel_keys(query_world, voxel)[:, None] + _NEIGHBOURS).ravel()  # [P * 27]
+    for start in range(0, len(frames_world), 64):
+        chunk = [np.asarray(p, dtype=np.float64) for p in frames_world[start : start + 64]]
+        for k, pts in enumerate(chunk):
+            if pts.ndim != 2 or pts.shape[1] != 3:
+                raise GeometryError(f"frames_world[{start + k}] must be [P x 3], got shape {pts.shape}")
+        sizes = [len(p) for p in chunk]
+        if not sum(sizes):
+            continue
+        keys = world_voxel_keys(np.concatenate(chunk), voxel)
+        bits = np.repeat(np.left_shift(np.uint64(1), np.arange(len(chunk), dtype=np.uint64)), sizes)
+        order = np.argsort(keys)
+        keys, bits = keys[order], bits[order]
+        first = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]])
+        unique_keys, masks = keys[first], np.bitwise_or.reduceat(bits, first)
+        pos = np.minimum(np.searchsorted(unique_keys, near), unique_keys.size - 1)
+        found = np.where(unique_keys[pos] == near, masks[pos], np.uint64(0)).reshape(-1, _NEIGHBOURS.size)
+        seen = np.bitwise_or.reduce(found, axis=1)  # [P]: the frames holding a point near each query point
+        for k in range(len(chunk)):
+            out[start + k] = np.count_nonzero(seen & np.uint64(1 << k)) / len(query_world)
+    return out

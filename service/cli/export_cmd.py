@@ -16,7 +16,7 @@ from typing import Annotated
 
 import typer
 
-from service.cli.ranking_options import GlobalWeight, VerifiedFirst, ranking_config
+from service.cli.ranking_options import GlobalWeight, PoseOrder, VerifiedFirst, ranking_config
 
 
 def export(
@@ -51,6 +51,7 @@ def export(
     ] = "local",
     global_weight: GlobalWeight = 0.5,
     verified_first: VerifiedFirst = "never",
+    pose_order: PoseOrder = "verified",
 ) -> None:
     """Export a trained checkpoint, or an untrained variant, to a model folder; print a JSON summary."""
     if checkpoint is None and variant is None:
@@ -66,7 +67,7 @@ def export(
 
     if variant is not None and variant not in VARIANTS:
         raise typer.BadParameter(f"unknown variant {variant!r}; known: {', '.join(sorted(VARIANTS))}")
-    order = ranking_config(ranking, global_weight, verified_first)
+    order = ranking_config(ranking, global_weight, verified_first, pose_order)
     cfg = ExportConfig(
         out_dir=out,
         checkpoint=checkpoint,

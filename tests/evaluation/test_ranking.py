@@ -39,3 +39,13 @@ def test_unknown_mode_and_mismatched_shapes_are_refused() -> None:
         RankingConfig(mode="nearest")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="shape"):
         final_scores(np.zeros(3), np.zeros(4), RankingConfig())
+
+
+def test_an_overlap_pose_order_needs_a_pose_stage_that_reorders() -> None:
+    assert (
+        RankingConfig(mode="global", verified_first="localized", pose_order="overlap").pose_order == "overlap"
+    )
+    with pytest.raises(ValueError, match="needs verified_first"):
+        RankingConfig(mode="global", pose_order="overlap")
+    with pytest.raises(ValueError, match="pose_order"):
+        RankingConfig(mode="global", verified_first="pose", pose_order="nearest")  # type: ignore[arg-type]

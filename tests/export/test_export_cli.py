@@ -132,6 +132,7 @@ def test_export_ranking_goes_into_the_reranker_sidecar_only(tmp_path: Path) -> N
         "mode": "local",
         "global_weight": 0.5,
         "verified_first": "never",
+        "pose_order": "verified",
     }
     assert ModelRuntime.from_dir(out).ranking.mode == "local"
     encoder_mtime = (out / "encoder.onnx").stat().st_mtime_ns
@@ -145,6 +146,7 @@ def test_export_ranking_goes_into_the_reranker_sidecar_only(tmp_path: Path) -> N
         "mode": "fused",
         "global_weight": 0.4,
         "verified_first": "never",
+        "pose_order": "verified",
     }
     runtime = ModelRuntime.from_dir(out)
     assert (runtime.ranking.mode, runtime.ranking.global_weight) == ("fused", 0.4)
@@ -156,3 +158,12 @@ def test_export_ranking_goes_into_the_reranker_sidecar_only(tmp_path: Path) -> N
     assert ModelRuntime.from_dir(out).ranking == RankingConfig(mode="global", verified_first="pose")
     bad = placerec(*base, "--ranking", "global", "--verified-first", "always")
     assert bad.returncode == 2 and "verified_first" in bad.stderr
+    by_overlap = placerec(*base, "--ranking", "global", "--verified-first", "pose", "--pose-order", "overlap")
+    assert by_overlap.returncode == 0, by_overlap.stderr
+    assert ModelRuntime.from_dir(out).ranking == RankingConfig(
+        mode="global", verified_first="pose", pose_order="overlap"
+    )
+    # An overlap order needs a pose stage that reorders (verified_first); refused, nothing changes.
+    bad = placerec(*base, "--ranking", "global", "--pose-order", "overlap")
+    assert bad.returncode == 2 and "pose_order" in bad.stderr
+    assert ModelRuntime.from_dir(out).ranking.pose_order == "overlap"

@@ -14,6 +14,7 @@ from model.geometry.overlap import (
     intersection_size,
     iou,
     observed_by,
+    shared_view,
     visible_fraction,
     voxel_centres,
     world_voxel_keys,
@@ -145,3 +146,26 @@ def test_visible_fraction() -> None:
     occluder = np.full((80, 100), 1.0, dtype=np.float32)
     assert visible_fraction(keys, pose, K, occluder) == 0.0
     assert visible_fraction(np.empty(0, np.int64), pose, K, depth) == 0.0
+
+
+def test_shared_view_is_the_share_of_the_query_points_a_frame_holds_points_near() -> None:
+    rng = np.random.default_rng(3)
+    wall = _wall_points(rng, 3000)  # x in [-1, 1]
+    left = wall[wall[:, 0] < 0]
+    beside = wall + [0.0, 0.0, 0.02]  # 2 cm off the surface: within one voxel, so it counts
+    away = wall + [0.0, 0.0, 0.5]  # half a metre behind: shares nothing
+    got = shared_view(wall, [wall, left, beside, away, np.zeros((0, 3))])
+    assert got[0] == 1.0 and got[2] == 1.0 and got[3] == 0.0 and got[4] == 0.0
+    # Half the wall, plus the query points within one voxel of its edge.
+    assert 0.5 <= got[1] < 0.55
+    # More frames than one 64-bit mask holds give each frame its own share.
+    many = shared_view(wall, [left, away] * 40)
+    np.testing.assert_array_equal(many, np.tile([got[1], 0.0], 40))
+    assert shared_view(np.zeros((0, 3)), [wall]).tolist() == [0.0]
+
+
+def test_shared_view_refuses_points_that_are_not_n_by_3() -> None:
+    with pytest.raises(GeometryError, match="query_world"):
+        shared_view(np.zeros((4, 2)), [np.zeros((3, 3))])
+    with pytest.raises(GeometryError, match=r"frames_world\[1\]"):
+        shared_view(np.zeros((4, 3)), [np.zeros((3, 3)), np.zeros(3)])

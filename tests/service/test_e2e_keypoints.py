@@ -27,7 +27,7 @@ import httpx
 import numpy as np
 import pytest
 import server_process
-from wire_frames import assert_served_order, frame_body, query_of
+from wire_frames import assert_served_order, frame_body, query_of, shipped_pose_order
 
 pytestmark = [pytest.mark.slow, pytest.mark.data]
 
@@ -128,7 +128,7 @@ def _assert_verified(out: dict, truth: np.ndarray, map_ids: set[str], where: str
     assert out["inliers"] == evidence["inliers"]
     assert 0.0 <= out["pose_confidence"] <= 1.0
     assert out["matches"], where
-    assert_served_order(out, where)
+    assert_served_order(out, where, shipped_pose_order())
     assert {m["frame_id"] for m in out["matches"]} <= map_ids
 
 

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from PIL import Image
-from wire_frames import assert_served_order, frame_body, jpeg, png16, query_of
+from wire_frames import assert_served_order, frame_body, jpeg, png16, query_of, shipped_pose_order
 
 pytestmark = [pytest.mark.slow, pytest.mark.data]
 
@@ -111,7 +111,7 @@ def _assert_answer(out: dict, truth: np.ndarray, where: str) -> None:
         assert metres < MAX_METRES and degrees < MAX_DEGREES, f"{where}: {metres:.3f} m {degrees:.2f} deg"
     else:
         assert out["reasons"] and all(out["reasons"]), where
-    assert_served_order(out, where)
+    assert_served_order(out, where, shipped_pose_order())
 
 
 def _stored_keypoints(store: Path, map_id: str, frame_ids: list[str]):

@@ -111,7 +111,9 @@ def test_the_choice_takes_a_reranker_that_is_better_and_never_worse() -> None:
     assert name != "global" and cfg.mode in ("local", "fused")
     for t in ("20", "40", "60"):
         assert figures[name][t] >= figures["global"][t]
-    assert np.nanmean(list(figures[name].values())) > np.nanmean(list(figures["global"].values()))
+    assert sum(figures[name][t] for t in ("20", "40", "60")) > sum(
+        figures["global"][t] for t in ("20", "40", "60")
+    )
 
 
 def test_ties_keep_the_retrieval_order() -> None:
@@ -137,6 +139,42 @@ def test_the_choice_takes_a_verified_order_that_is_better_and_never_worse() -> N
     assert figures["global+pose"]["60"] == 1.0 > figures["global"]["60"]
     assert figures["global+pose"]["20"] == figures["global"]["20"]
     assert name == "global+pose" and cfg == RankingConfig(mode="global", verified_first="pose")
+
+
+def test_a_fused_order_with_its_pose_stage_measured_is_a_verified_candidate() -> None:
+    # The pose stage on the fused@0.5 order gave query 1's pose from m0 (retrieval's right answer):
+    # fused@0.5 alone loses query 1 at 20 %, fused@0.5+pose wins it back and keeps query 0 at 60 %.
+    s = _scores(COVERAGE, COSINE, LOCAL)
+    s.verified["fused@0.5"] = np.asarray([1, 0])
+    s.verified_localized["fused@0.5"] = np.asarray([True, True])
+    fused = RankingConfig(mode="fused", global_weight=0.5)
+    assert ordered(s, fused)[:, 0].tolist() == [1, 2]
+    assert ordered(s, RankingConfig(mode="fused", global_weight=0.5, verified_first="pose"))[
+        :, 0
+    ].tolist() == [1, 0]
+    name, cfg, figures = choose_ranking([s])
+    assert figures["fused@0.5"]["20"] < figures["global"]["20"] == figures["fused@0.5+pose"]["20"] == 1.0
+    assert figures["fused@0.5+pose"]["60"] == 1.0 > figures["global"]["60"]
+    assert "fused@0.6+pose" not in figures  # its pose stage was not measured
+    assert cfg.verified_first in ("pose", "localized") and figures[name]["60"] == 1.0
+    assert scene_figures(s, cfg)["60"]["served"]["r1"] == 1.0
+
+
+def test_orders_tied_on_recall_are_told_apart_by_the_coverage_of_their_first_answer() -> None:
+    # Retrieval's first frame overlaps by 65 %, so it is right at every threshold; the overlap order
+    # (measured on the global order) puts the 90 % frame first: the same R@1, a better first answer.
+    s = _scores([[0.65, 0.9, 0.0]], [[0.99, 0.98, 0.5]], [[0.5, 0.5, 0.5]], verified=[0], localized=[True])
+    s.overlap_order["global"] = np.asarray([[1, 0, 2]])
+    name, cfg, figures = choose_ranking([s])
+    for t in ("20", "40", "60"):
+        assert figures["global+pose_overlap"][t] == figures["global"][t] == 1.0
+    assert figures["global+pose_overlap"]["first_coverage"] == 0.9 > figures["global"]["first_coverage"]
+    assert name == "global+pose_overlap"
+    assert cfg == RankingConfig(mode="global", verified_first="pose", pose_order="overlap")
+    # Without the overlap order every order ties with global, which keeps the retrieval order.
+    assert (
+        choose_ranking([_scores([[0.65, 0.9, 0.0]], [[0.99, 0.98, 0.5]], [[0.5, 0.5, 0.5]])])[0] == "global"
+    )
 
 
 def test_an_unknown_verified_first_is_refused() -> None:
@@ -273,6 +311,50 @@ def test_a_model_folder_whose_ranking_puts_the_verified_frame_first_answers_so(
                 assert [m["frame_id"] for m in one.json()["matches"]] == [evidence["candidate"]]
             promoted += scores[0] < max(scores)
     assert promoted >= 1
+
+
+@pytest.mark.slow
+@pytest.mark.data
+def test_a_model_folder_that_orders_by_overlap_under_the_pose_answers_so(
+    trained_model, teddy, make_app, tmp_path
+) -> None:
+    """The dense teddy map over REST with pose_order "overlap": after a keypoint pose the matches are the
+    retrieved frames reordered, and the first one overlaps the query (ground truth) at least as much,
+    summed over the queries, as retrieval's first; on some query it is another frame."""
+    from wire_frames import frame_body, query_of
+
+    from model.data.build.frameoverlap import coverage
+    from model.data.build.voxelsets import frame_voxel_set
+    from model.ranking import write_ranking
+
+    model = tmp_path / "model"
+    shutil.copytree(trained_model, model)
+    ranking = RankingConfig(mode="global", verified_first="pose", pose_order="overlap")
+    write_ranking(model, ranking, {"chosen": "global+pose_overlap"})
+    client = make_app(model_dir=model)
+    assert client.get("/readyz").json()["in_force"]["ranking"]["pose_order"] == "overlap"
+    assert client.post("/v1/maps", json={"map_id": "teddy"}).status_code == 201
+    map_idx, query_idx = DenseProtocol().split(len(teddy))
+    frames = [frame_body(teddy[i]) for i in map_idx]
+    for i in range(0, len(frames), 10):
+        assert client.post("/v1/maps/teddy/frames", json={"frames": frames[i : i + 10]}).status_code == 200
+    voxels = {body["frame_id"]: frame_voxel_set(teddy[i]) for body, i in zip(frames, map_idx, strict=True)}
+    served_first, retrieval_first, reordered = 0.0, 0.0, 0
+    for i in query_idx:
+        answer = client.post(
+            "/v1/maps/teddy/localize", json={**query_of(frame_body(teddy[i])), "top_n": 20, "top_k": 20}
+        ).json()
+        if answer["evidence"]["method"] != "keypoints" or answer["evidence"]["candidate"] is None:
+            continue
+        ids = [m["frame_id"] for m in answer["matches"]]
+        by_score = [m["frame_id"] for m in sorted(answer["matches"], key=lambda m: -m["global_score"])]
+        assert len(ids) == 20 and sorted(ids) == sorted(by_score)
+        query = frame_voxel_set(teddy[i])
+        served_first += coverage(query, voxels[ids[0]])
+        retrieval_first += coverage(query, voxels[by_score[0]])
+        reordered += ids != by_score
+    assert reordered >= 1
+    assert served_first >= retrieval_first
 
 
 @pytest.mark.slow

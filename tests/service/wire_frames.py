@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import base64
 import io
+import json
 
 import numpy as np
 from PIL import Image
@@ -79,12 +80,26 @@ def frame_body(frame: RGBDFrame) -> dict:
     return body
 
 
-def assert_served_order(answer: dict, where: str = "") -> None:
+def shipped_pose_order() -> str:
+    """The shipped model folder's pose_order (model.ranking; "verified" when its sidecar has none)."""
+    from service.settings import shipped_model_dir
+
+    sidecar = json.loads((shipped_model_dir() / "reranker.onnx.json").read_text())
+    return sidecar.get("ranking", {}).get("pose_order", "verified")
+
+
+def assert_served_order(answer: dict, where: str = "", pose_order: str = "verified") -> None:
     """A localize answer's matches in the served order: by score, except that a ranking with
-    verified_first may list the frame whose keypoints gave the pose first (model.ranking)."""
+    verified_first may list the frame whose keypoints gave the pose first, or (pose_order "overlap")
+    order them all by their overlap with the query under the pose, which a client cannot recompute
+    (the map's stored points are not served): then only distinct frames are checked (model.ranking)."""
     matches, evidence = answer["matches"], answer.get("evidence") or {}
     scores = [m["score"] for m in matches]
-    if evidence.get("method") == "keypoints" and evidence.get("candidate") and scores[0] < max(scores):
+    keypoint_pose = evidence.get("method") == "keypoints" and evidence.get("candidate")
+    if keypoint_pose and pose_order == "overlap":
+        assert len({m["frame_id"] for m in matches}) == len(matches), where
+        return
+    if keypoint_pose and scores[0] < max(scores):
         assert matches[0]["frame_id"] == evidence["candidate"], where
         scores = scores[1:]
     assert scores == sorted(scores, reverse=True), where
