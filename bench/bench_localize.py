@@ -12,7 +12,7 @@ JPEG, base64 JSON), top_n = `--top-n` (20):
 
   * latency: `--queries` sequential queries from one client: end-to-end p50/p99 as the client sees it
     (JSON encoding excluded: bodies are prepared before the clock starts), and the server's per-stage
-    breakdown (decode, preprocess, embed, search, rerank, fetch, pose, total) p50/p99;
+    breakdown (decode, preprocess, embed, search, rerank, fetch, pose, overlap, total) p50/p99;
   * throughput: 1, 2, 4 concurrent clients (one HTTP connection each, localize in a loop) for
     `--duration` seconds each: queries/s, client p50/p99, errors;
   * ingestion: `--ingest-frames` real frames (ICL-NUIM living room) POSTed `--batch` per request into
@@ -64,6 +64,7 @@ STAGES = (
     "keypoints",
     "fetch_keypoints",
     "pose",
+    "overlap",
     "total",
 )
 

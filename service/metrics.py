@@ -4,7 +4,8 @@ so tests and several apps in one process never collide).
     requests_total{transport, operation, code}     requests answered, by outcome code
     request_seconds{transport, operation}          end-to-end latency as the transport saw it
     stage_seconds{operation, stage}                recognizer stages: decode, preprocess, embed, search,
-                                                   rerank, pose, store (operation: ingest | localize)
+                                                   rerank, fetch, pose, overlap, store, ... (operation:
+                                                   ingest | localize)
     frames_ingested_total{outcome}                 stored | rejected
     localize_status_total{status}                  LOCALIZED | NOT_LOCALIZED
     open_maps, open_map_frames                     how many maps are open, frames in them (aggregates)
