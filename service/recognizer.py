@@ -159,17 +159,16 @@ def _store_errors() -> Iterator[None]:
 _FRAME_ERRORS = (InvalidInput, TooLarge)
 
 
-def _by_overlap(
+def _overlaps(
     pose: PoseOutcome,
     net: NetworkInput,
     geometry: Geometry,
     row: dict[str, int],
     ids: list[str],
     ranked: np.ndarray,
-) -> list[int]:
-    """Indices into ids, every retrieved candidate ordered by the share of the query's points (under
-    its estimated pose) that the candidate's stored points hold (model.geometry.overlap.shared_view),
-    ties in score order `ranked`."""
+) -> np.ndarray:
+    """[N] per candidate ids[ranked[j]]: the share of the query's points (under its estimated pose) that
+    the candidate's stored points hold (model.geometry.overlap.shared_view)."""
     assert pose.pose is not None
     query_pose = np.asarray(pose.pose, dtype=np.float64).reshape(4, 4)
     query = np.asarray(net.xyz, dtype=np.float64) @ query_pose[:3, :3].T + query_pose[:3, 3]
@@ -177,8 +176,7 @@ def _by_overlap(
     for i in ranked:
         cam, cand_pose = geometry.points[row[ids[i]]][:, 0:3].astype(np.float64), geometry.poses[row[ids[i]]]
         frames.append(cam @ cand_pose[:3, :3].T + cand_pose[:3, 3])
-    share = shared_view(query, frames)
-    return [int(ranked[j]) for j in np.argsort(-share, kind="stable")]
+    return shared_view(query, frames)
 
 
 def _timed(fn: Callable[..., Any], *args: Any) -> tuple[Any, float]:
@@ -738,9 +736,10 @@ class Recognizer:
             geometry = view.fetch_geometry(wanted) if wanted else None
         row = {fid: j for j, fid in enumerate(wanted)}
 
-        def match(i: int) -> Match:
+        def match(i: int, overlap: float | None = None) -> Match:
             fid = ids[i]
-            return Match(fid, float(scores[i]), float(global_scores[i]), _pose16(geometry.poses[row[fid]]))
+            pose16 = _pose16(geometry.poses[row[fid]])
+            return Match(fid, float(scores[i]), float(global_scores[i]), pose16, overlap)
 
         matches = [match(i) for i in order]
         threshold = self.config.localize_threshold if rerank else self.config.global_threshold
@@ -804,8 +803,10 @@ class Recognizer:
         ):
             if by_overlap:
                 with watch.stage("overlap"):
-                    order = _by_overlap(pose, net, geometry, row, ids, ranked)[: len(matches)]
-                matches = [match(i) for i in order]
+                    shares = _overlaps(pose, net, geometry, row, ids, ranked)
+                # By overlap, ties in score order (`ranked`).
+                best = np.argsort(-shares, kind="stable")[: len(matches)]
+                matches = [match(int(ranked[j]), float(shares[j])) for j in best]
             else:
                 # The verified frame leads; one beyond top_k (verification reads past it) pushes the last out.
                 rest = [mt for mt in matches if mt.frame_id != pose.candidate]

@@ -102,6 +102,9 @@ class Match:
     score: float
     global_score: float
     pose: tuple[float, ...]
+    # The share of the query's points this frame holds under the estimated pose, when the ranking ordered
+    # the matches by it (pose_order "overlap", model.ranking); None otherwise.
+    overlap: float | None = None
 
     def to_json(self) -> dict[str, Any]:
         """The JSON object of the match (REST `MatchOut`)."""
@@ -110,6 +113,7 @@ class Match:
             "score": self.score,
             "global_score": self.global_score,
             "pose": list(self.pose),
+            "overlap": self.overlap,
         }
 
     @classmethod
@@ -120,6 +124,7 @@ class Match:
             float(body.get("score", 0.0)),
             float(body.get("global_score", 0.0)),
             tuple(float(v) for v in body.get("pose") or ()),
+            None if body.get("overlap") is None else float(body["overlap"]),
         )
 
 

@@ -9,7 +9,7 @@ Queries stream over ``LocalizeStream`` (bidirectional: frames are read, encoded 
 answers come back). The output is JSON lines, one per query in input order:
 
     {"index": 0, "frame_id": "depth/1305031102.160407.png", "known_pose": [...16] | null,
-     "status": "LOCALIZED", "matches": [{"frame_id", "score", "global_score", "pose"}], "pose": [...] | null,
+     "status": "LOCALIZED", "matches": [{"frame_id", "score", "global_score", "pose", "overlap"}], "pose": [...] | null,
      "pose_confidence", "inliers", "pose_candidate", "reasons": [...], "map_version", "timing_ms": {...},
      "evidence": {"method", "candidate", "candidates_verified", "matches", "inliers", "inlier_ratio",
                   "icp_fitness", "icp_rmse", "agreeing", "note"} | null}

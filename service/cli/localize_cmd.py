@@ -124,7 +124,8 @@ def localize(
             f"{result['status']} (map version {result['map_version']}, {result['timing_ms']['total']:.1f} ms)"
         )
         for m in result["matches"]:
-            typer.echo(f"  {m['frame_id']}: score {m['score']:.4f}, global {m['global_score']:.4f}")
+            overlap = "" if m.get("overlap") is None else f", overlap {m['overlap']:.3f}"
+            typer.echo(f"  {m['frame_id']}: score {m['score']:.4f}, global {m['global_score']:.4f}{overlap}")
         if result.get("pose") is not None:
             rows = [result["pose"][i : i + 4] for i in range(0, 16, 4)]
             typer.echo(

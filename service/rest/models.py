@@ -191,6 +191,12 @@ class MatchOut(BaseModel):
     score: float = Field(description="CSCC rerank score in (0, 1) (the global score when rerank=false).")
     global_score: float = Field(description="Cosine similarity of the global descriptors, [-1, 1].")
     pose: Pose16 = Field(description="The matched frame's stored camera->map pose.")
+    overlap: float | None = Field(
+        None,
+        description="Share of the query's points that this frame holds under the estimated pose, [0, 1]; "
+        "set when the matches are ordered by it (the model's ranking, pose_order 'overlap', after a "
+        "keypoint pose), else null.",
+    )
 
 
 class PoseEvidenceOut(BaseModel):

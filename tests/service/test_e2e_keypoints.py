@@ -146,6 +146,9 @@ def _same_evidence(a: dict, b: dict) -> None:
         assert ea[key] == pytest.approx(eb[key], abs=1e-6), key
     assert a["pose"] == pytest.approx(b["pose"], abs=1e-6)
     assert [m["frame_id"] for m in a["matches"]] == [m["frame_id"] for m in b["matches"]]
+    for ma, mb in zip(a["matches"], b["matches"], strict=True):
+        assert (ma["overlap"] is None) == (mb["overlap"] is None)
+        assert ma["overlap"] is None or ma["overlap"] == pytest.approx(mb["overlap"], abs=1e-6)
 
 
 def test_the_map_frames_carry_keypoints(server, store_root: Path, map_ids: set[str]) -> None:

@@ -349,6 +349,8 @@ def test_a_model_folder_that_orders_by_overlap_under_the_pose_answers_so(
         ids = [m["frame_id"] for m in answer["matches"]]
         by_score = [m["frame_id"] for m in sorted(answer["matches"], key=lambda m: -m["global_score"])]
         assert len(ids) == 20 and sorted(ids) == sorted(by_score)
+        overlaps = [m["overlap"] for m in answer["matches"]]
+        assert overlaps == sorted(overlaps, reverse=True) and 0.0 <= overlaps[-1] <= overlaps[0] <= 1.0
         query = frame_voxel_set(teddy[i])
         served_first += coverage(query, voxels[ids[0]])
         retrieval_first += coverage(query, voxels[by_score[0]])

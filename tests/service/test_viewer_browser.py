@@ -207,9 +207,10 @@ def test_a_localization_from_the_page_is_the_apis(
     truth = np.asarray(teddy[QUERY].pose)
     assert np.linalg.norm(api_pose.reshape(4, 4)[:3, 3] - truth[:3, 3]) < 0.05
     shown_matches = page.evaluate(
-        "[...document.querySelectorAll('#loc-matches tbody tr')].map(r => r.cells[0].textContent)"
+        "[...document.querySelectorAll('#loc-matches tbody tr')].map(r => [r.cells[0].textContent, r.cells[3].textContent])"
     )
-    assert shown_matches == [m["frame_id"] for m in answer["matches"]]
+    overlap = [("-" if m["overlap"] is None else f"{m['overlap']:.3f}") for m in answer["matches"]]
+    assert shown_matches == [[m["frame_id"], o] for m, o in zip(answer["matches"], overlap, strict=True)]
     stages = page.evaluate("document.getElementById('loc-result').textContent")
     assert all(stage in stages for stage in answer["timing_ms"])
     where = page.evaluate("placerecViewer.queryPixel()")

@@ -90,15 +90,19 @@ def shipped_pose_order() -> str:
 
 def assert_served_order(answer: dict, where: str = "", pose_order: str = "verified") -> None:
     """A localize answer's matches in the served order: by score, except that a ranking with
-    verified_first may list the frame whose keypoints gave the pose first, or (pose_order "overlap")
-    order them all by their overlap with the query under the pose, which a client cannot recompute
-    (the map's stored points are not served): then only distinct frames are checked (model.ranking)."""
+    verified_first may list the frame whose keypoints gave the pose first or (pose_order "overlap")
+    order them all by their `overlap` with the query under the pose, which then must not increase (a
+    client cannot recompute it: the map's stored points are not served; model.ranking)."""
     matches, evidence = answer["matches"], answer.get("evidence") or {}
     scores = [m["score"] for m in matches]
     keypoint_pose = evidence.get("method") == "keypoints" and evidence.get("candidate")
     if keypoint_pose and pose_order == "overlap":
+        overlaps = [m["overlap"] for m in matches]
+        assert all(o is not None and 0.0 <= o <= 1.0 for o in overlaps), (where, overlaps)
+        assert overlaps == sorted(overlaps, reverse=True), (where, overlaps)
         assert len({m["frame_id"] for m in matches}) == len(matches), where
         return
+    assert all(m.get("overlap") is None for m in matches), where
     if keypoint_pose and scores[0] < max(scores):
         assert matches[0]["frame_id"] == evidence["candidate"], where
         scores = scores[1:]

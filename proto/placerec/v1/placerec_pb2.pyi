@@ -221,16 +221,18 @@ class LocalizeRequest(_message.Message):
     def __init__(self, map_id: _Optional[str] = ..., frame: _Optional[_Union[Frame, _Mapping]] = ..., top_n: _Optional[int] = ..., top_k: _Optional[int] = ..., rerank: _Optional[bool] = ..., return_pose: _Optional[bool] = ..., request_id: _Optional[str] = ...) -> None: ...
 
 class Match(_message.Message):
-    __slots__ = ("frame_id", "score", "global_score", "pose")
+    __slots__ = ("frame_id", "score", "global_score", "pose", "overlap")
     FRAME_ID_FIELD_NUMBER: _ClassVar[int]
     SCORE_FIELD_NUMBER: _ClassVar[int]
     GLOBAL_SCORE_FIELD_NUMBER: _ClassVar[int]
     POSE_FIELD_NUMBER: _ClassVar[int]
+    OVERLAP_FIELD_NUMBER: _ClassVar[int]
     frame_id: str
     score: float
     global_score: float
     pose: _containers.RepeatedScalarFieldContainer[float]
-    def __init__(self, frame_id: _Optional[str] = ..., score: _Optional[float] = ..., global_score: _Optional[float] = ..., pose: _Optional[_Iterable[float]] = ...) -> None: ...
+    overlap: float
+    def __init__(self, frame_id: _Optional[str] = ..., score: _Optional[float] = ..., global_score: _Optional[float] = ..., pose: _Optional[_Iterable[float]] = ..., overlap: _Optional[float] = ...) -> None: ...
 
 class LocalizeResponse(_message.Message):
     __slots__ = ("status", "matches", "pose", "pose_confidence", "inliers", "map_version", "timing_ms", "request_id", "pose_candidate", "reasons", "evidence")

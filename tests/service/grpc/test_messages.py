@@ -87,15 +87,19 @@ def test_localize_results_become_rest_shaped_json() -> None:
     pose = tuple(float(v) for v in range(16))
     result = LocalizeResult(
         status="NOT_LOCALIZED",
-        matches=[Match("a", 0.4, 0.9, pose)],
+        matches=[Match("a", 0.4, 0.9, pose), Match("b", 0.3, 0.8, pose, overlap=0.0)],
         map_version=3,
         timing_ms={"total": 12.5},
         reasons=["inliers 4 < 8"],
     )
     wire = pb.LocalizeResponse.FromString(localize_response(result, "r1").SerializeToString())
+    # An unset overlap stays null; a zero overlap is a value (the field tracks presence).
     assert localize_response_dict(wire) == {
         "status": "NOT_LOCALIZED",
-        "matches": [{"frame_id": "a", "score": 0.4, "global_score": 0.9, "pose": list(pose)}],
+        "matches": [
+            {"frame_id": "a", "score": 0.4, "global_score": 0.9, "pose": list(pose), "overlap": None},
+            {"frame_id": "b", "score": 0.3, "global_score": 0.8, "pose": list(pose), "overlap": 0.0},
+        ],
         "pose": None,
         "pose_confidence": None,
         "inliers": None,

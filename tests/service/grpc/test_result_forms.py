@@ -37,6 +37,8 @@ def _as_json(message: pb.LocalizeResponse) -> dict:
     if body["evidence"] is not None:
         for key in _EVIDENCE_NULLABLE:
             body["evidence"][key] = body["evidence"].get(key) or None
+    for match in body["matches"]:
+        match["overlap"] = match.get("overlap")  # optional with presence: unset -> null, 0.0 stays 0.0
     return body
 
 

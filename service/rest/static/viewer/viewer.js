@@ -465,7 +465,7 @@ function showLocalization(result, ms) {
   }
   const matches = document.createElement("table");
   matches.id = "loc-matches";
-  matches.innerHTML = "<thead><tr><th>match</th><th>score</th><th>global</th></tr></thead>";
+  matches.innerHTML = "<thead><tr><th>match</th><th>score</th><th>global</th><th>overlap</th></tr></thead>";
   const matchRows = matches.createTBody();
   const index = new Map(scene.frameIds.map((id, i) => [id, i]));
   scene.matches = new Map();
@@ -474,6 +474,7 @@ function showLocalization(result, ms) {
     row.insertCell().textContent = m.frame_id;
     row.insertCell().textContent = m.score.toFixed(3);
     row.insertCell().textContent = m.global_score.toFixed(3);
+    row.insertCell().textContent = m.overlap == null ? "-" : m.overlap.toFixed(3);
     const i = index.get(m.frame_id);
     if (i !== undefined) { scene.matches.set(i, m.score); row.addEventListener("click", () => selectFrame(i)); }
   }
