@@ -159,6 +159,9 @@ def _store_errors() -> Iterator[None]:
 _FRAME_ERRORS = (InvalidInput, TooLarge)
 
 
+_OVERLAP_REACH_M = 1000.0
+
+
 def _overlaps(
     pose: PoseOutcome,
     net: NetworkInput,
@@ -171,11 +174,16 @@ def _overlaps(
     the candidate's stored points hold (model.geometry.overlap.shared_view)."""
     assert pose.pose is not None
     query_pose = np.asarray(pose.pose, dtype=np.float64).reshape(4, 4)
-    query = np.asarray(net.xyz, dtype=np.float64) @ query_pose[:3, :3].T + query_pose[:3, 3]
+    # Map coordinates may be far from the origin (a fleet's UTM frame): the voxels are keyed around the
+    # query's camera, and stored points beyond _OVERLAP_REACH_M of it (none of which can be near the
+    # query's points) are left out, so no key leaves the voxel key range.
+    origin = query_pose[:3, 3]
+    query = np.asarray(net.xyz, dtype=np.float64) @ query_pose[:3, :3].T
     frames = []
     for i in ranked:
         cam, cand_pose = geometry.points[row[ids[i]]][:, 0:3].astype(np.float64), geometry.poses[row[ids[i]]]
-        frames.append(cam @ cand_pose[:3, :3].T + cand_pose[:3, 3])
+        pts = cam @ cand_pose[:3, :3].T + (cand_pose[:3, 3] - origin)
+        frames.append(pts[np.abs(pts).max(axis=1) < _OVERLAP_REACH_M])
     return shared_view(query, frames)
 
 

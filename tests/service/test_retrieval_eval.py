@@ -361,6 +361,46 @@ def test_a_model_folder_that_orders_by_overlap_under_the_pose_answers_so(
 
 @pytest.mark.slow
 @pytest.mark.data
+def test_the_overlap_order_holds_in_map_coordinates_far_from_the_origin(
+    trained_model, teddy, make_app, tmp_path
+) -> None:
+    """The same teddy frames in a map whose frame is 600 km off (a fleet's UTM coordinates): localize
+    answers the same matches in the same order with the same overlaps (the shipped model orders by
+    overlap), and the pose is the near map's, shifted."""
+    from wire_frames import frame_body, query_of
+
+    offset = 6e5
+    client = make_app(model_dir=trained_model)
+    answers = {}
+    for name, shift in (("near", 0.0), ("far", offset)):
+        assert client.post("/v1/maps", json={"map_id": name}).status_code == 201
+        frames = []
+        for i in range(0, 60, 3):
+            body = frame_body(teddy[i])
+            body["pose"][3] += shift
+            frames.append(body)
+        for i in range(0, len(frames), 10):
+            assert (
+                client.post(f"/v1/maps/{name}/frames", json={"frames": frames[i : i + 10]}).status_code == 200
+            )
+        answer = client.post(
+            f"/v1/maps/{name}/localize", json={**query_of(frame_body(teddy[64])), "top_n": 20, "top_k": 20}
+        )
+        assert answer.status_code == 200, answer.text
+        answers[name] = answer.json()
+    near, far = answers["near"], answers["far"]
+    assert near["evidence"]["method"] == "keypoints" and near["status"] == "LOCALIZED"
+    assert [m["frame_id"] for m in far["matches"]] == [m["frame_id"] for m in near["matches"]]
+    np.testing.assert_allclose(
+        [m["overlap"] for m in far["matches"]], [m["overlap"] for m in near["matches"]], atol=0.01
+    )
+    shifted = np.asarray(near["pose"]).reshape(4, 4)
+    shifted[0, 3] += offset
+    np.testing.assert_allclose(np.asarray(far["pose"]).reshape(4, 4), shifted, atol=1e-4)
+
+
+@pytest.mark.slow
+@pytest.mark.data
 def test_the_database_protocol_maps_the_dominating_keyframes_beside_procedural_distractors(
     shared_data, model_dir, tmp_path
 ) -> None:
