@@ -41,7 +41,7 @@ from index.view import Centres, Geometry
 from model.geometry.errors import GeometryError, TooLittleGeometryError
 from model.geometry.fastgeom import kernels_in_use
 from model.geometry.frame import Intrinsics, RGBDFrame
-from model.geometry.overlap import shared_view
+from model.geometry.overlap import OVERLAP_VOXEL, shared_view
 from model.geometry.preprocess import NetworkInput, preprocess_frame, preprocess_points
 from model.geometry.registration import RejectionConfig
 from model.geometry.registration.keypoint_pose import KeypointCandidate
@@ -175,10 +175,11 @@ def _overlaps(
     assert pose.pose is not None
     query_pose = np.asarray(pose.pose, dtype=np.float64).reshape(4, 4)
     # Map coordinates may be far from the origin (a fleet's UTM frame): the voxels are keyed around the
-    # query's camera, and stored points beyond _OVERLAP_REACH_M of it (none of which can be near the
-    # query's points) are left out, so no key leaves the voxel key range.
-    origin = query_pose[:3, 3]
-    query = np.asarray(net.xyz, dtype=np.float64) @ query_pose[:3, :3].T
+    # query's camera, shifted by whole voxels so that the grid stays the map's (the overlaps do not
+    # depend on where the map's origin is), and stored points beyond _OVERLAP_REACH_M of it (none of
+    # which can be near the query's points) are left out, so no key leaves the voxel key range.
+    origin = np.floor(query_pose[:3, 3] / OVERLAP_VOXEL) * OVERLAP_VOXEL
+    query = np.asarray(net.xyz, dtype=np.float64) @ query_pose[:3, :3].T + (query_pose[:3, 3] - origin)
     frames = []
     for i in ranked:
         cam, cand_pose = geometry.points[row[ids[i]]][:, 0:3].astype(np.float64), geometry.poses[row[ids[i]]]
