@@ -46,6 +46,7 @@ from model.geometry.preprocess import NetworkInput, preprocess_frame, preprocess
 from model.geometry.registration import RejectionConfig
 from model.geometry.registration.keypoint_pose import KeypointCandidate
 from model.geometry.registration.keypoints import ORB_BYTES, FrameKeypoints, frame_keypoints
+from model.geometry.registration.rigid import transform_points
 from model.ranking import final_scores
 from service import map_overview
 from service.decode import DecodeLimits, decode_frame
@@ -163,15 +164,10 @@ _OVERLAP_REACH_M = 1000.0
 
 
 def _overlaps(
-    pose: PoseOutcome,
-    net: NetworkInput,
-    geometry: Geometry,
-    row: dict[str, int],
-    ids: list[str],
-    ranked: np.ndarray,
+    pose: PoseOutcome, net: NetworkInput, geometry: Geometry, row: dict[str, int], frame_ids: list[str]
 ) -> np.ndarray:
-    """[N] per candidate ids[ranked[j]]: the share of the query's points (under its estimated pose) that
-    the candidate's stored points hold (model.geometry.overlap.shared_view)."""
+    """[N] per frame of frame_ids: the share of the query's points (under its estimated pose) that the
+    frame's stored points hold (model.geometry.overlap.shared_view)."""
     assert pose.pose is not None
     query_pose = np.asarray(pose.pose, dtype=np.float64).reshape(4, 4)
     # Map coordinates may be far from the origin (a fleet's UTM frame): the voxels are keyed around the
@@ -179,13 +175,17 @@ def _overlaps(
     # depend on where the map's origin is), and stored points beyond _OVERLAP_REACH_M of it (none of
     # which can be near the query's points) are left out, so no key leaves the voxel key range.
     origin = np.floor(query_pose[:3, 3] / OVERLAP_VOXEL) * OVERLAP_VOXEL
-    query = np.asarray(net.xyz, dtype=np.float64) @ query_pose[:3, :3].T + (query_pose[:3, 3] - origin)
+
+    def around_origin(camera_pose: np.ndarray, points: np.ndarray) -> np.ndarray:
+        moved = camera_pose.copy()
+        moved[:3, 3] -= origin
+        return transform_points(moved, points.astype(np.float64))
+
     frames = []
-    for i in ranked:
-        cam, cand_pose = geometry.points[row[ids[i]]][:, 0:3].astype(np.float64), geometry.poses[row[ids[i]]]
-        pts = cam @ cand_pose[:3, :3].T + (cand_pose[:3, 3] - origin)
+    for fid in frame_ids:
+        pts = around_origin(geometry.poses[row[fid]], geometry.points[row[fid]][:, 0:3])
         frames.append(pts[np.abs(pts).max(axis=1) < _OVERLAP_REACH_M])
-    return shared_view(query, frames)
+    return shared_view(around_origin(query_pose, np.asarray(net.xyz)), frames)
 
 
 def _timed(fn: Callable[..., Any], *args: Any) -> tuple[Any, float]:
@@ -812,7 +812,7 @@ class Recognizer:
         ):
             if by_overlap:
                 with watch.stage("overlap"):
-                    shares = _overlaps(pose, net, geometry, row, ids, ranked)
+                    shares = _overlaps(pose, net, geometry, row, [ids[i] for i in ranked])
                 # By overlap, ties in score order (`ranked`).
                 best = np.argsort(-shares, kind="stable")[: len(matches)]
                 matches = [match(int(ranked[j]), float(shares[j])) for j in best]

@@ -412,9 +412,10 @@ def _score_scene(
         q = src[i]
         vox = frames.query_voxels[i] if i in frames.query_voxels else frame_voxel_set(q)
         covs.append([coverage(vox, v) if mine else 0.0 for v, mine in zip(map_vox, own, strict=True)])
+        query = frame_input(q, with_pose=False)  # encoded once for every localize of this query
         # One reranked query over the whole map gives every cosine and every r_s; the orders use the
         # r_s of the top_n by cosine only, as the service reranks.
-        res = rec.localize(name, frame_input(q, with_pose=False), top_n=m, top_k=m, return_pose=False)
+        res = rec.localize(name, query, top_n=m, top_k=m, return_pose=False)
         cos = np.full(m, -np.inf)
         loc = np.zeros(m)
         for match in res.matches:
@@ -430,9 +431,7 @@ def _score_scene(
         # The served pose stage on each score order, as a map server answers with that ranking (the
         # global one skips the reranker); its posers order by overlap after a keypoint pose.
         for key, poser in posers.items():
-            posed = poser.localize(
-                name, frame_input(q, with_pose=False), top_n=n, top_k=n, rerank=key != "global"
-            )
+            posed = poser.localize(name, query, top_n=n, top_k=n)
             keypoint_pose = posed.evidence is not None and posed.evidence.method == "keypoints"
             has_pose = keypoint_pose and posed.pose_candidate is not None
             verified[key].append(col[posed.pose_candidate] if has_pose else -1)
